@@ -1,0 +1,3 @@
+from rocketland.cli import main
+
+raise SystemExit(main())
