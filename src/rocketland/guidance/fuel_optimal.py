@@ -1,0 +1,400 @@
+"""Fuel-optimal powered descent by lossless convexification (the physical limit of a landing).
+
+Problem (continuous time, launch frame, y up, pad at the origin)::
+
+    maximise  m(tf)                       (= minimise propellant)
+    r' = v,  v' = T/m + g,  m' = -alpha |T|,        alpha = 1/(Isp g0)
+    0 < rho1 <= |T| <= rho2                         (engine always lit: non-convex annulus)
+    T . e_y >= |T| cos(theta_max)                   (thrust tilt from vertical)
+    r_y >= tan(gamma_gs) |(r_x, r_z)|               (glide-slope cone over the pad)
+    m(tf) >= m_dry,  r(0), v(0), m(0) given,  r(tf) = r_f,  v(tf) = v_f
+
+Lossless convexification (Acikmese & Ploen, JGCD 30(5), 2007) relaxes |T| = Gamma to
+|T| <= Gamma with rho1 <= Gamma <= rho2, which is convex, and proves the relaxed optimum has
+|T| = Gamma almost everywhere, so it solves the original problem. The change of variables of
+Blackmore, Acikmese & Scharf (JGCD 33(4), 2010, after Acikmese & Ploen section IV)
+``u = T/m, sigma = Gamma/m, z = ln m`` makes the dynamics linear (``z' = -alpha sigma``); the
+bounds ``rho1 e^-z <= sigma <= rho2 e^-z`` are approximated about the mass profile
+``z0(t) = ln(m0 - alpha rho2 t)`` (the lightest the vehicle can be at t), conservatively:
+
+    rho1 e^-z0 [1 - (z - z0) + (z - z0)^2 / 2] <= sigma     (second-order cone)
+    sigma <= rho2 e^-z0 [1 - (z - z0)]                       (linear)
+    ln(m0 - alpha rho2 t) <= z
+
+Discretisation: N intervals of dt = tf/N, u and sigma first-order hold (linear between nodes),
+which integrates the linear dynamics exactly; constraints are enforced at the N+1 nodes.
+
+Free final time: the fuel as a function of tf is unimodal on the feasible set (Blackmore et al.
+2010), so the minimum feasible tf is found by bisection on feasibility and the best tf by golden
+section on the fuel in [tf_min, tf_min + span].
+
+Speed: one cvxpy problem per node count, built once with Parameters only entering in DPP form
+(dt, dt^2, g dt, g dt^2/2, e^{z0}/rho are their own Parameters, never products of two), so a
+re-solve skips canonicalisation and costs the solver time plus a sparse matrix update.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from rocketland.guidance.config import GuidanceConfig
+
+FEASIBLE_STATUSES = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+INFEASIBLE_STATUSES = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
+SOLVER = cp.CLARABEL
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # 0.618..., golden-section shrink factor
+
+
+@dataclass
+class Solution:
+    """One solved (or failed) powered-descent program.
+
+    Arrays have N+1 rows, one per node at ``times``. ``status`` is cvxpy's status string
+    ("optimal", "infeasible", ...) or "solver_error"/"invalid_input"; the arrays are empty
+    unless the status is feasible.
+    """
+
+    status: str
+    tf: float
+    propellant_kg: float = math.nan
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    velocities: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    thrust_accelerations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    thrusts: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    masses: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    max_slack_gap: float = math.nan
+    """max over nodes of (sigma - |u|) / sigma: 0 when the convexification is lossless."""
+    solve_time_s: float = 0.0
+    solves: int = 1
+    """Number of convex programs solved to produce this solution (free-tf search: several)."""
+
+    @property
+    def feasible(self) -> bool:
+        return self.status in FEASIBLE_STATUSES
+
+    @property
+    def thrust_magnitudes(self) -> np.ndarray:
+        return np.linalg.norm(self.thrusts, axis=1)
+
+    def thrust_acceleration_at(self, t: float) -> np.ndarray:
+        """u(t) of the first-order-hold plan (clamped to the plan's time span)."""
+        return _interp_rows(self.times, self.thrust_accelerations, t)
+
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) of the plan at time t, exact for the first-order-hold model."""
+        if t <= self.times[0]:
+            return self.positions[0].copy(), self.velocities[0].copy()
+        if t >= self.times[-1]:
+            return self.positions[-1].copy(), self.velocities[-1].copy()
+        k = int(np.searchsorted(self.times, t, side="right") - 1)
+        tau = t - self.times[k]
+        h = self.times[k + 1] - self.times[k]
+        u0, u1 = self.thrust_accelerations[k], self.thrust_accelerations[k + 1]
+        slope = (u1 - u0) / h
+        g = self._gravity
+        vel = self.velocities[k] + (u0 + g) * tau + 0.5 * slope * tau**2
+        pos = (self.positions[k] + self.velocities[k] * tau + 0.5 * (u0 + g) * tau**2
+               + slope * tau**3 / 6.0)
+        return pos, vel
+
+    _gravity: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+
+
+def _interp_rows(times: np.ndarray, rows: np.ndarray, t: float) -> np.ndarray:
+    return np.array([np.interp(t, times, rows[:, i]) for i in range(rows.shape[1])])
+
+
+class PowerDescentProgram:
+    """The relaxed convex program for a fixed node count, built once, re-solved with new data.
+
+    ``solve(r0, v0, m0, tf, config)`` sets the Parameters and calls Clarabel. All vehicle data
+    enter as Parameters, so one instance serves any :class:`GuidanceConfig` with ``nodes == N``.
+    """
+
+    def __init__(self, nodes: int):
+        if not isinstance(nodes, int | np.integer) or nodes < 4:
+            raise ValueError(f"nodes must be an integer in [4, 500], got {nodes!r}")
+        n = int(nodes)
+        self.nodes = n
+        t0 = time.perf_counter()
+        self.r0 = cp.Parameter(3, name="r0")
+        self.v0 = cp.Parameter(3, name="v0")
+        self.z_initial = cp.Parameter(name="z_initial")
+        self.r_final = cp.Parameter(3, name="r_final")
+        self.v_final = cp.Parameter(3, name="v_final")
+        self.dt = cp.Parameter(nonneg=True, name="dt")
+        self.dt_sq = cp.Parameter(nonneg=True, name="dt_sq")
+        self.g_dt = cp.Parameter(3, name="g_dt")
+        self.g_dt_sq_half = cp.Parameter(3, name="g_dt_sq_half")
+        self.alpha_dt_half = cp.Parameter(nonneg=True, name="alpha_dt_half")
+        # z0 profile and e^{z0}/rho so the thrust bounds read (param * sigma) vs f(z - z0)
+        self.z_ref = cp.Parameter(n + 1, name="z_ref")
+        self.inv_lower = cp.Parameter(n + 1, nonneg=True, name="inv_lower")
+        self.inv_upper = cp.Parameter(n + 1, nonneg=True, name="inv_upper")
+        self.z_dry = cp.Parameter(name="z_dry")
+        self.cos_tilt = cp.Parameter(n + 1, nonneg=True, name="cos_tilt")
+        self.tan_glide = cp.Parameter(nonneg=True, name="tan_glide")
+
+        r = cp.Variable((n + 1, 3), name="r")
+        v = cp.Variable((n + 1, 3), name="v")
+        u = cp.Variable((n + 1, 3), name="u")
+        z = cp.Variable(n + 1, name="z")
+        sigma = cp.Variable(n + 1, name="sigma")
+        self.r, self.v, self.u, self.z, self.sigma = r, v, u, z, sigma
+
+        ones = np.ones((n, 1))
+        dz = z - self.z_ref
+        constraints = [
+            r[0] == self.r0,
+            v[0] == self.v0,
+            z[0] == self.z_initial,
+            r[n] == self.r_final,
+            v[n] == self.v_final,
+            # first-order hold on u: exact integration of the double integrator
+            v[1:] == v[:-1] + (self.dt / 2) * (u[:-1] + u[1:]) + ones @ cp.reshape(
+                self.g_dt, (1, 3), order="C"),
+            r[1:] == r[:-1] + self.dt * v[:-1] + self.dt_sq * (u[:-1] / 3 + u[1:] / 6)
+            + ones @ cp.reshape(self.g_dt_sq_half, (1, 3), order="C"),
+            z[1:] == z[:-1] - self.alpha_dt_half * (sigma[:-1] + sigma[1:]),
+            cp.norm(u, 2, axis=1) <= sigma,
+            1 - dz + 0.5 * cp.square(dz) <= cp.multiply(self.inv_lower, sigma),
+            cp.multiply(self.inv_upper, sigma) <= 1 - dz,
+            z >= self.z_ref,
+            z >= self.z_dry,
+            u[:, 1] >= cp.multiply(self.cos_tilt, sigma),
+            self.tan_glide * cp.norm(r[:, [0, 2]], 2, axis=1) <= r[:, 1],
+        ]
+        self.problem = cp.Problem(cp.Maximize(z[n]), constraints)
+        if not self.problem.is_dpp():  # pragma: no cover - guards the formulation above
+            raise RuntimeError("powered-descent program is not DPP")
+        self._set_dummy_parameters()
+        # first solve canonicalises and caches the parameter -> problem-data map
+        try:
+            self.problem.solve(solver=SOLVER)
+        except cp.error.SolverError:
+            pass
+        self.build_time_s = time.perf_counter() - t0
+
+    def _set_dummy_parameters(self) -> None:
+        config = GuidanceConfig(nodes=self.nodes)
+        self._set_parameters(np.array([0, 2500.0, 0]), np.array([0, -230.0, 0]), 35000.0, 25.0,
+                             config, None)
+
+    def _set_parameters(self, r0, v0, m0, tf, config: GuidanceConfig, cos_tilt) -> None:
+        n = self.nodes
+        alpha = config.mass_flow_per_newton
+        dt = tf / n
+        g = np.asarray(config.gravity, dtype=float)
+        times = np.linspace(0.0, tf, n + 1)
+        # lightest possible mass at t (max thrust since 0); floored so the log stays defined
+        mass_ref = np.maximum(m0 - alpha * config.thrust_max_n * times, 0.5 * config.dry_mass_kg)
+        self.r0.value = np.asarray(r0, dtype=float)
+        self.v0.value = np.asarray(v0, dtype=float)
+        self.z_initial.value = math.log(m0)
+        self.r_final.value = np.asarray(config.target_position, dtype=float)
+        self.v_final.value = np.asarray(config.target_velocity, dtype=float)
+        self.dt.value = dt
+        self.dt_sq.value = dt * dt
+        self.g_dt.value = g * dt
+        self.g_dt_sq_half.value = g * dt * dt / 2
+        self.alpha_dt_half.value = alpha * dt / 2
+        self.z_ref.value = np.log(mass_ref)
+        self.inv_lower.value = mass_ref / config.thrust_min_n
+        self.inv_upper.value = mass_ref / config.thrust_max_n
+        self.z_dry.value = math.log(config.dry_mass_kg)
+        if cos_tilt is None:
+            cos_tilt = np.full(n + 1, config.cos_max_tilt)
+        self.cos_tilt.value = np.asarray(cos_tilt, dtype=float)
+        self.tan_glide.value = config.tan_glide_slope
+
+    def solve(self, r0, v0, m0: float, tf: float, config: GuidanceConfig,
+              cos_tilt: np.ndarray | None = None) -> Solution:
+        """Solve with final time ``tf`` fixed. Never raises on solver trouble: see ``status``."""
+        if not (np.isfinite(tf) and tf > 0):
+            return Solution(status="invalid_input", tf=float(tf))
+        self._set_parameters(r0, v0, m0, tf, config, cos_tilt)
+        t0 = time.perf_counter()
+        try:
+            self.problem.solve(solver=SOLVER)
+            status = self.problem.status
+        except cp.error.SolverError:
+            status = "solver_error"
+        elapsed = time.perf_counter() - t0
+        if status not in FEASIBLE_STATUSES or self.z.value is None:
+            return Solution(status=str(status), tf=float(tf), solve_time_s=elapsed)
+        n = self.nodes
+        times = np.linspace(0.0, tf, n + 1)
+        masses = np.exp(self.z.value)
+        u = np.array(self.u.value)
+        sigma = np.array(self.sigma.value)
+        gap = (sigma - np.linalg.norm(u, axis=1)) / np.maximum(sigma, 1e-12)
+        return Solution(
+            status=str(status),
+            tf=float(tf),
+            propellant_kg=float(m0 - masses[-1]),
+            times=times,
+            positions=np.array(self.r.value),
+            velocities=np.array(self.v.value),
+            thrust_accelerations=u,
+            thrusts=u * masses[:, None],
+            masses=masses,
+            sigma=sigma,
+            max_slack_gap=float(np.max(gap)),
+            solve_time_s=elapsed,
+            _gravity=np.asarray(config.gravity, dtype=float),
+        )
+
+
+_PROGRAMS: dict[int, PowerDescentProgram] = {}
+
+
+def get_program(nodes: int) -> PowerDescentProgram:
+    """The cached program for ``nodes`` intervals (built on first use)."""
+    program = _PROGRAMS.get(int(nodes))
+    if program is None:
+        program = PowerDescentProgram(int(nodes))
+        _PROGRAMS[int(nodes)] = program
+    return program
+
+
+def _validate_state(r0, v0, m0, config: GuidanceConfig) -> tuple[np.ndarray, np.ndarray, float]:
+    r = np.asarray(r0, dtype=float).reshape(-1)
+    v = np.asarray(v0, dtype=float).reshape(-1)
+    if r.shape != (3,) or not np.all(np.isfinite(r)):
+        raise ValueError(f"r0 (position) must be 3 finite numbers in metres, got {r0!r}")
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"v0 (velocity) must be 3 finite numbers in m/s, got {v0!r}")
+    m = float(m0)
+    if not np.isfinite(m) or m <= config.dry_mass_kg:
+        raise ValueError(
+            f"m0 (mass) must be in ({config.dry_mass_kg}, inf) kg (above dry_mass_kg), got {m0!r}")
+    return r, v, m
+
+
+def solve_fixed_time(r0, v0, m0: float, tf: float, config: GuidanceConfig | None = None,
+                     cos_tilt: np.ndarray | None = None) -> Solution:
+    """Fuel-optimal descent with the final time fixed to ``tf`` seconds."""
+    config = config or GuidanceConfig()
+    r, v, m = _validate_state(r0, v0, m0, config)
+    return get_program(config.nodes).solve(r, v, m, float(tf), config, cos_tilt)
+
+
+def burnout_time(m0: float, config: GuidanceConfig) -> float:
+    """Longest possible flight: propellant down to dry mass at minimum thrust (s)."""
+    return (m0 - config.dry_mass_kg) / (config.mass_flow_per_newton * config.thrust_min_n)
+
+
+def solve_fuel_optimal(r0, v0, m0: float, config: GuidanceConfig | None = None,
+                       tf_guess: float | None = None) -> Solution:
+    """Fuel-optimal descent with free final time.
+
+    Finds the shortest feasible tf (geometric scan, then bisection on feasibility), then the
+    fuel-minimising tf by golden section on [tf_min, tf_min + span]. Returns the best solution
+    (``solves`` counts the convex programs; ``solve_time_s`` is their total wall time). When no
+    tf up to burn-out / ``max_final_time_s`` is feasible, the status is "infeasible".
+    """
+    config = config or GuidanceConfig()
+    r, v, m = _validate_state(r0, v0, m0, config)
+    program = get_program(config.nodes)
+    tf_cap = min(config.max_final_time_s, burnout_time(m, config))
+    tol = config.final_time_tolerance_s
+    solves = 0
+    total_time = 0.0
+    cache: dict[float, Solution] = {}
+
+    def evaluate(tf: float) -> Solution:
+        nonlocal solves, total_time
+        if tf not in cache:
+            sol = program.solve(r, v, m, tf, config)
+            cache[tf] = sol
+            solves += 1
+            total_time += sol.solve_time_s
+        return cache[tf]
+
+    def fuel(tf: float) -> float:
+        sol = evaluate(tf)
+        return sol.propellant_kg if sol.feasible else math.inf
+
+    # 1. bracket the feasibility edge: [tf_infeasible, tf_feasible]
+    tf_low = 0.0
+    tf_try = min(tf_guess if tf_guess else max(1.0, 0.5 * _ballistic_time_guess(r, v, config)),
+                 tf_cap)
+    first_feasible = None
+    while tf_try <= tf_cap + 1e-9:
+        if evaluate(tf_try).feasible:
+            first_feasible = tf_try
+            break
+        tf_low = tf_try
+        if tf_try >= tf_cap:
+            break
+        tf_try = min(tf_try * 1.3, tf_cap)
+    if first_feasible is None:
+        last = cache[tf_low] if tf_low in cache else Solution(status=cp.INFEASIBLE, tf=tf_low)
+        return Solution(status=cp.INFEASIBLE if last.status in INFEASIBLE_STATUSES
+                        else last.status, tf=math.nan, solve_time_s=total_time, solves=solves)
+    if first_feasible == tf_try and tf_guess and tf_low == 0.0 and tf_try > tol:
+        # the guess itself was feasible: walk down to find an infeasible lower end
+        tf_high = tf_try
+        while tf_high > tol:
+            candidate = tf_high / 1.3
+            if not evaluate(candidate).feasible:
+                tf_low = candidate
+                break
+            tf_high = candidate
+        first_feasible = tf_high
+    tf_high = first_feasible
+    while tf_high - tf_low > tol:
+        mid = 0.5 * (tf_low + tf_high)
+        if evaluate(mid).feasible:
+            tf_high = mid
+        else:
+            tf_low = mid
+    tf_min = tf_high
+
+    # 2. golden section on the fuel over [tf_min, tf_min + span]
+    span = min(max(10.0, 0.5 * tf_min), tf_cap - tf_min)
+    a, b = tf_min, tf_min + span
+    if span > tol:
+        c = b - GOLDEN * (b - a)
+        d = a + GOLDEN * (b - a)
+        fc, fd = fuel(c), fuel(d)
+        while b - a > tol:
+            if fc <= fd:
+                b, d, fd = d, c, fc
+                c = b - GOLDEN * (b - a)
+                fc = fuel(c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + GOLDEN * (b - a)
+                fd = fuel(d)
+    best = min((s for s in cache.values() if s.feasible), key=lambda s: s.propellant_kg)
+    best.solves = solves
+    best.solve_time_s = total_time
+    return best
+
+
+def _ballistic_time_guess(r: np.ndarray, v: np.ndarray, config: GuidanceConfig) -> float:
+    """Rough flight time: stop the vertical speed at the mean net deceleration (s)."""
+    speed = float(np.linalg.norm(v))
+    height = max(float(r[1]), 1.0)
+    return max(2.0 * height / max(speed, 1.0), 1.0) if speed > 1.0 else math.sqrt(height)
+
+
+def optimal_propellant(initial_state: dict[str, Any] | Any, config: GuidanceConfig | None = None
+                       ) -> float:
+    """Minimum propellant (kg) to land from ``initial_state`` under the planner's model.
+
+    ``initial_state`` is a mapping with "position", "velocity" and "mass" (the env's
+    ``info["state"]`` / ``reset`` options format). Returns ``inf`` when no landing is feasible.
+    """
+    state = initial_state if isinstance(initial_state, dict) else vars(initial_state)
+    sol = solve_fuel_optimal(state["position"], state["velocity"], float(state["mass"]), config)
+    return sol.propellant_kg if sol.feasible else math.inf
