@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -223,7 +224,10 @@ class PowerDescentProgram:
         self._set_parameters(r0, v0, m0, tf, config, cos_tilt)
         t0 = time.perf_counter()
         try:
-            self.problem.solve(solver=SOLVER)
+            with warnings.catch_warnings():
+                # "solution may be inaccurate": reported through the status instead
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=SOLVER)
             status = self.problem.status
         except cp.error.SolverError:
             status = "solver_error"
@@ -375,7 +379,9 @@ def solve_fuel_optimal(r0, v0, m0: float, config: GuidanceConfig | None = None,
                 a, c, fc = c, d, fd
                 d = a + GOLDEN * (b - a)
                 fd = fuel(d)
-    best = min((s for s in cache.values() if s.feasible), key=lambda s: s.propellant_kg)
+    solved = [s for s in cache.values() if s.status == cp.OPTIMAL] or [
+        s for s in cache.values() if s.feasible]
+    best = min(solved, key=lambda s: s.propellant_kg)
     best.solves = solves
     best.solve_time_s = total_time
     return best

@@ -1,0 +1,183 @@
+"""The fuel-optimal powered-descent program: lossless, right, and honest about infeasibility."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rocketland.guidance import (
+    GuidanceConfig,
+    get_program,
+    optimal_propellant,
+    solve_fixed_time,
+    solve_fuel_optimal,
+    vertical_fuel_optimal_landing,
+)
+
+NOMINAL_POSITION = (0.0, 2500.0, 0.0)
+NOMINAL_VELOCITY = (0.0, -230.0, 0.0)
+NOMINAL_MASS = 35_000.0
+
+# Relative thrust tolerance of the solved plan: the exp(-z) bounds are linearised
+# conservatively about the lightest-mass profile, so |T| may sit slightly inside [Tmin, Tmax],
+# never outside by more than the solver's own tolerance.
+THRUST_BOUND_TOL = 1e-4
+SLACK_GAP_TOL = 1e-4  # |u| = sigma at every node, to solver accuracy
+
+
+def table2_states(count: int, seed: int) -> list[tuple[list[float], list[float]]]:
+    """Initial (position, velocity) drawn from the SPEC section 5 ranges."""
+    rng = np.random.default_rng(seed)
+    return [
+        ([rng.uniform(-500, 500), 2500.0, rng.uniform(-500, 500)],
+         [rng.uniform(-5, 5), -230.0, rng.uniform(-5, 5)])
+        for _ in range(count)
+    ]
+
+
+def check_plan(sol, config: GuidanceConfig, r0, v0) -> None:
+    """Every physical constraint of the original (non-convex) problem holds at the nodes."""
+    assert sol.feasible, sol.status
+    thrust = sol.thrust_magnitudes
+    assert sol.max_slack_gap < SLACK_GAP_TOL, "convexification not lossless"
+    assert np.all(thrust >= config.thrust_min_n * (1 - THRUST_BOUND_TOL))
+    assert np.all(thrust <= config.thrust_max_n * (1 + THRUST_BOUND_TOL))
+    tilt = np.degrees(np.arccos(np.clip(sol.thrusts[:, 1] / thrust, -1, 1)))
+    assert np.all(tilt <= config.max_tilt_deg + 1e-3)
+    horizontal = np.linalg.norm(sol.positions[:, [0, 2]], axis=1)
+    assert np.all(sol.positions[:, 1] >= config.tan_glide_slope * horizontal - 1e-3)
+    np.testing.assert_allclose(sol.positions[0], r0, atol=1e-6)
+    np.testing.assert_allclose(sol.velocities[0], v0, atol=1e-6)
+    np.testing.assert_allclose(sol.positions[-1], config.target_position, atol=1e-4)
+    np.testing.assert_allclose(sol.velocities[-1], config.target_velocity, atol=1e-4)
+    assert sol.masses[-1] >= config.dry_mass_kg
+
+
+def test_vertical_reference_matches_spec_numbers():
+    """SPEC section 11: about 19.4 s and 4,090 kg for the nominal vertical landing."""
+    ref = vertical_fuel_optimal_landing()
+    assert ref.final_time_s == pytest.approx(19.4, abs=0.1)
+    assert ref.propellant_kg == pytest.approx(4090.0, abs=15.0)
+    assert abs(ref.stop_height_m) < 1e-3
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 20.0])
+def test_convex_optimum_agrees_with_independent_vertical_solution(tilt_deg):
+    config = GuidanceConfig(max_tilt_deg=tilt_deg)
+    sol = solve_fuel_optimal(NOMINAL_POSITION, NOMINAL_VELOCITY, NOMINAL_MASS, config)
+    ref = vertical_fuel_optimal_landing()
+    check_plan(sol, config, NOMINAL_POSITION, NOMINAL_VELOCITY)
+    # 50 nodes of ~0.39 s: the min->max switch is smeared over one interval
+    assert sol.tf == pytest.approx(ref.final_time_s, abs=0.05)
+    assert sol.propellant_kg == pytest.approx(ref.propellant_kg, rel=2e-3)
+    # the plan is vertical: no lateral thrust, no lateral motion
+    assert np.max(np.abs(sol.thrusts[:, [0, 2]])) < 1e-3 * NOMINAL_MASS
+    # bang-bang structure: the plan starts at minimum and ends at maximum thrust
+    assert sol.thrust_magnitudes[0] == pytest.approx(config.thrust_min_n, rel=1e-3)
+    assert sol.thrust_magnitudes[-1] == pytest.approx(config.thrust_max_n, rel=1e-3)
+
+
+def test_lossless_on_sampled_table2_cases():
+    config = GuidanceConfig()
+    for r0, v0 in table2_states(4, seed=2023):
+        sol = solve_fuel_optimal(r0, v0, NOMINAL_MASS, config)
+        check_plan(sol, config, r0, v0)
+        # a lateral offset can only cost fuel over the vertical optimum, and not much
+        nominal = vertical_fuel_optimal_landing().propellant_kg
+        assert nominal * (1 - 2e-3) <= sol.propellant_kg <= nominal * 1.10
+
+
+def test_worst_table2_corner_matches_spec_fuel():
+    """SPEC section 11: x = z = 500 m drifting away at 5 m/s needs about 4,390 kg."""
+    r0, v0 = (500.0, 2500.0, 500.0), (5.0, -230.0, 5.0)
+    config = GuidanceConfig()
+    sol = solve_fuel_optimal(r0, v0, NOMINAL_MASS, config)
+    check_plan(sol, config, r0, v0)
+    assert sol.propellant_kg == pytest.approx(4390.0, rel=0.01)
+    # the fuel is flat in tf near the optimum, so tf is loosely pinned
+    assert sol.tf == pytest.approx(20.3, abs=0.5)
+
+
+def test_plan_flown_open_loop_reaches_the_pad():
+    """Integrate the plan's thrust (not u) with the true mass flow: the discretisation is sound."""
+    from scipy.integrate import solve_ivp
+
+    config = GuidanceConfig()
+    r0, v0 = (300.0, 2500.0, -200.0), (3.0, -230.0, 1.0)
+    sol = solve_fuel_optimal(r0, v0, NOMINAL_MASS, config)
+    alpha = config.mass_flow_per_newton
+    g = np.asarray(config.gravity)
+
+    def rhs(t, s):
+        thrust = np.array([np.interp(t, sol.times, sol.thrusts[:, i]) for i in range(3)])
+        return np.concatenate([s[3:6], thrust / s[6] + g, [-alpha * np.linalg.norm(thrust)]])
+
+    out = solve_ivp(rhs, (0, sol.tf), np.concatenate([r0, v0, [NOMINAL_MASS]]),
+                    rtol=1e-9, atol=1e-6, max_step=0.05)
+    final = out.y[:, -1]
+    assert np.linalg.norm(final[:3]) < 2.0  # m
+    assert np.linalg.norm(final[3:6]) < 0.5  # m/s
+    assert NOMINAL_MASS - final[6] == pytest.approx(sol.propellant_kg, rel=2e-3)
+
+
+def test_fixed_time_below_minimum_is_infeasible_and_longer_costs_more():
+    config = GuidanceConfig()
+    best = solve_fuel_optimal(NOMINAL_POSITION, NOMINAL_VELOCITY, NOMINAL_MASS, config)
+    short = solve_fixed_time(NOMINAL_POSITION, NOMINAL_VELOCITY, NOMINAL_MASS, best.tf - 0.3,
+                             config)
+    assert short.status in ("infeasible", "infeasible_inaccurate")
+    assert not short.feasible and short.positions.shape == (0, 3)
+    longer = solve_fixed_time(NOMINAL_POSITION, NOMINAL_VELOCITY, NOMINAL_MASS, best.tf + 2.0,
+                              config)
+    assert longer.feasible and longer.propellant_kg > best.propellant_kg
+
+
+def test_infeasible_start_reports_status_without_raising():
+    # 300 m up at 230 m/s: full thrust cannot stop it above ground
+    config = GuidanceConfig()
+    sol = solve_fuel_optimal((0.0, 300.0, 0.0), (0.0, -230.0, 0.0), NOMINAL_MASS, config)
+    assert sol.status == "infeasible"
+    assert not sol.feasible and math.isnan(sol.propellant_kg)
+    state = {"position": [0.0, 300.0, 0.0], "velocity": [0.0, -230.0, 0.0], "mass": 35_000.0}
+    assert optimal_propellant(state, config) == math.inf
+
+
+def test_optimal_propellant_accepts_env_state_dict():
+    state = {"position": list(NOMINAL_POSITION), "velocity": list(NOMINAL_VELOCITY),
+             "mass": NOMINAL_MASS, "euler_deg": [-90.0, 0.0, 0.0]}
+    ref = vertical_fuel_optimal_landing()
+    assert optimal_propellant(state) == pytest.approx(ref.propellant_kg, rel=2e-3)
+
+
+def test_problem_is_built_once_per_node_count_and_dpp():
+    program = get_program(17)
+    assert program is get_program(17)
+    assert program.problem.is_dpp()
+
+
+@pytest.mark.parametrize(
+    ("changes", "field_name"),
+    [
+        ({"thrust_min_n": -1.0}, "thrust_min_n"),
+        ({"thrust_max_n": 100e3}, "thrust_max_n"),  # below thrust_min_n
+        ({"max_tilt_deg": 95.0}, "max_tilt_deg"),
+        ({"glide_slope_deg": -1.0}, "glide_slope_deg"),
+        ({"nodes": 2}, "nodes"),
+        ({"gravity": (0.0, 9.8, 0.0)}, "gravity"),
+        ({"isp_s": 0.0}, "isp_s"),
+    ],
+)
+def test_bad_config_names_the_field(changes, field_name):
+    with pytest.raises(ValueError, match=field_name):
+        GuidanceConfig(**changes)
+
+
+def test_bad_state_names_the_field():
+    with pytest.raises(ValueError, match="m0"):
+        solve_fuel_optimal(NOMINAL_POSITION, NOMINAL_VELOCITY, 10_000.0)  # below dry mass
+    with pytest.raises(ValueError, match="r0"):
+        solve_fuel_optimal((0.0, 2500.0), NOMINAL_VELOCITY, NOMINAL_MASS)
+    with pytest.raises(ValueError, match="v0"):
+        solve_fuel_optimal(NOMINAL_POSITION, (0.0, math.nan, 0.0), NOMINAL_MASS)
