@@ -1,0 +1,282 @@
+"""Task configuration of the landing environment: every choice the paper leaves open.
+
+All values are SI unless the name says otherwise (``_deg``). See ``docs/model.md`` for the
+reasons in one place; each field's comment gives it in short.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rocketland.physics import AeroParams, ForceModel, LaunchSite, VehicleParams
+
+OBSERVATION_MODES = ("extended", "paper")
+
+
+def _require(owner: str, name: str, value, low: float, high: float) -> None:
+    if not isinstance(value, int | float | np.floating | np.integer) or isinstance(value, bool):
+        raise ValueError(f"{owner}.{name} must be a number in [{low}, {high}], got {value!r}")
+    if not (np.isfinite(value) and low <= value <= high):
+        raise ValueError(f"{owner}.{name} must be in [{low}, {high}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class InitialStateRanges:
+    """Paper Table 2 (signs restored, SPEC section 5): uniform ranges of the start state.
+
+    Attributes:
+        x_range, z_range: m, horizontal offsets from the pad.
+        altitude: m, start height y.
+        vx_range, vz_range: m/s, horizontal drift.
+        vy: m/s, vertical velocity (negative: descending).
+        pitch_range_deg: phi, upright is -90 deg.
+        yaw_range_deg: psi.
+        roll_deg: gamma.
+        angular_velocity: rad/s, body rates at start; the paper gives none, zero is the
+            natural reading.
+        mass: kg, start mass (Table 1).
+    """
+
+    x_range: tuple[float, float] = (-500.0, 500.0)
+    z_range: tuple[float, float] = (-500.0, 500.0)
+    altitude: float = 2500.0
+    vx_range: tuple[float, float] = (-5.0, 5.0)
+    vz_range: tuple[float, float] = (-5.0, 5.0)
+    vy: float = -230.0
+    pitch_range_deg: tuple[float, float] = (-95.0, -85.0)
+    yaw_range_deg: tuple[float, float] = (-5.0, 5.0)
+    roll_deg: float = 0.0
+    angular_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mass: float = 35_000.0
+
+    def __post_init__(self) -> None:
+        owner = "InitialStateRanges"
+        for name in ("x_range", "z_range", "vx_range", "vz_range", "pitch_range_deg",
+                     "yaw_range_deg"):
+            low, high = getattr(self, name)
+            _require(owner, name + "[0]", low, -1e5, 1e5)
+            _require(owner, name + "[1]", high, low, 1e5)
+        _require(owner, "altitude", self.altitude, 1.0, 20_000.0)
+        _require(owner, "vy", self.vy, -1000.0, 1000.0)
+        _require(owner, "roll_deg", self.roll_deg, -180.0, 180.0)
+        _require(owner, "mass", self.mass, 1.0, 1e7)
+        if len(self.angular_velocity) != 3:
+            raise ValueError("InitialStateRanges.angular_velocity must have 3 entries")
+
+    def lows_highs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the six randomised quantities, in sampling order: x, z, vx, vz, phi, psi."""
+        ranges = (self.x_range, self.z_range, self.vx_range, self.vz_range,
+                  self.pitch_range_deg, self.yaw_range_deg)
+        return np.array([r[0] for r in ranges]), np.array([r[1] for r in ranges])
+
+
+@dataclass(frozen=True)
+class SuccessCriteria:
+    """Condition C1 of paper section 2.3.3 at touchdown.
+
+    Touchdown is the moment the reference point (the centre of mass, as in the paper) crosses
+    y = 0, located inside the step. Paper: |x|, |z| <= 10 m; vertical speed < 2 m/s (Table 1
+    prints [-2.5, 0]: C1's 2 m/s is used, the stricter); horizontal speed < 1 m/s; Euler angle
+    errors <= 10 deg. ``zone_half_width_strict`` is the stricter +-5 m zone (the "10 m x 10 m"
+    of Table 1 and Figure 5), reported beside C1.
+    """
+
+    zone_half_width: float = 10.0
+    zone_half_width_strict: float = 5.0
+    max_vertical_speed: float = 2.0
+    max_horizontal_speed: float = 1.0
+    max_attitude_error_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        owner = "SuccessCriteria"
+        _require(owner, "zone_half_width", self.zone_half_width, 0.0, 1e4)
+        _require(owner, "zone_half_width_strict", self.zone_half_width_strict, 0.0, 1e4)
+        _require(owner, "max_vertical_speed", self.max_vertical_speed, 0.0, 1e3)
+        _require(owner, "max_horizontal_speed", self.max_horizontal_speed, 0.0, 1e3)
+        _require(owner, "max_attitude_error_deg", self.max_attitude_error_deg, 0.0, 180.0)
+
+
+@dataclass(frozen=True)
+class FailureLimits:
+    """When an episode ends early as a failure (paper: "excessive attitude angle or deviation
+    from the landing zone"; the paper gives no numbers).
+
+    Attributes:
+        max_tilt_deg: |phi + 90| or |psi| beyond this is a loss of control. 45 deg: far
+            outside any useful landing attitude, yet recoverable attitudes are never cut off.
+        max_horizontal_distance: m, |x| or |z| beyond this leaves the allowed region (3x the
+            largest start offset).
+        max_altitude: m, climbing above this leaves the region (1 km above the start).
+        max_angular_rate: rad/s, any body rate beyond this is a tumble.
+    """
+
+    max_tilt_deg: float = 45.0
+    max_horizontal_distance: float = 1500.0
+    max_altitude: float = 3500.0
+    max_angular_rate: float = 2.0
+
+    def __post_init__(self) -> None:
+        owner = "FailureLimits"
+        _require(owner, "max_tilt_deg", self.max_tilt_deg, 1.0, 89.0)
+        _require(owner, "max_horizontal_distance", self.max_horizontal_distance, 1.0, 1e6)
+        _require(owner, "max_altitude", self.max_altitude, 1.0, 1e6)
+        _require(owner, "max_angular_rate", self.max_angular_rate, 0.01, 100.0)
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Constants of the reward of paper section 2.3.3 (the paper gives none).
+
+    ``R = R_success + R_fail + R_fuel + R_pos + R_vel + R_angle`` with
+    ``R_fuel = -lambda_fuel |T|/Isp`` per step, ``R_pos = lambda_pos/3 sum_i N(r_i; sigma_i)``,
+    ``R_vel = lambda_vel cos(theta_v)``, ``R_angle = lambda_angle/3 sum N(angle error; sigma)``
+    where N is the Gaussian density ``exp(-e^2/2 sigma^2)/(sqrt(2 pi) sigma)`` (position in m,
+    angles in degrees).
+
+    How the values were chosen: the terminal terms dominate (an episode is ~200 steps), and
+    hovering must not pay. Hovering upright over the pad earns at most R_pos + R_angle =
+    0.10 + 0.048 per step while its fuel term at hover thrust (~343 kN) costs
+    1.5e-4 * 343e3/345 = 0.149 per step, so the net is <= 0: the dense terms guide, they never
+    make loitering better than landing. Full thrust costs 0.33 per step.
+    """
+
+    success: float = 100.0  # lambda_success: paid once when C1 holds at touchdown
+    fail: float = 50.0  # lambda_fail: paid once when the episode ends without C1
+    fuel: float = 1.5e-4  # lambda_fuel, per (N / s of Isp) per step
+    position: float = 35.0  # lambda_pos: max R_pos = 35/3 * sum 1/(sqrt(2 pi) sigma_i) = 0.102
+    position_sigma: tuple[float, float, float] = (100.0, 500.0, 100.0)  # m, sigma_x, y, z
+    velocity: float = 0.05  # lambda_vel: max 0.05 per step when flying straight at the pad
+    angle: float = 0.6  # lambda_angle: max 0.048 per step when upright
+    angle_sigma_deg: tuple[float, float, float] = (5.0, 5.0, 5.0)  # sigma_phi, psi, gamma
+
+    def __post_init__(self) -> None:
+        owner = "RewardParams"
+        for name in ("success", "fail", "fuel", "position", "velocity", "angle"):
+            _require(owner, name, getattr(self, name), 0.0, 1e6)
+        for name in ("position_sigma", "angle_sigma_deg"):
+            values = getattr(self, name)
+            if len(values) != 3:
+                raise ValueError(f"{owner}.{name} must have 3 entries, got {values!r}")
+            for i, v in enumerate(values):
+                _require(owner, f"{name}[{i}]", v, 1e-6, 1e6)
+
+
+@dataclass(frozen=True)
+class LandingConfig:
+    """Everything that defines the landing task.
+
+    Attributes:
+        observation: ``"extended"`` (default; magnitudes a controller needs) or ``"paper"``
+            (paper section 2.3.2's unit-vector state, SPEC section 7).
+        dt: s, control period. The paper gives none; 0.1 s (10 Hz) resolves the ~1 s
+            attitude dynamics and lets a touchdown speed be trimmed to ~1 m/s.
+        substeps: RK4 steps per control period (1 is accurate to ~1e-6 m here; see tests).
+        max_episode_steps: time limit applied by the registration and the vector env; 400
+            steps = 40 s at 0.1 s, twice the 19.4-20.3 s minimum landing time (SPEC 11).
+        vehicle, forces, aero, site: the physics (see :mod:`rocketland.physics`).
+        initial: Table 2 ranges. success: C1. failure: early-termination limits.
+        reward: reward constants.
+    """
+
+    observation: str = "extended"
+    dt: float = 0.1
+    substeps: int = 1
+    max_episode_steps: int = 400
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    forces: ForceModel = field(default_factory=ForceModel)
+    aero: AeroParams = field(default_factory=AeroParams)
+    site: LaunchSite = field(default_factory=LaunchSite)
+    initial: InitialStateRanges = field(default_factory=InitialStateRanges)
+    success: SuccessCriteria = field(default_factory=SuccessCriteria)
+    failure: FailureLimits = field(default_factory=FailureLimits)
+    reward: RewardParams = field(default_factory=RewardParams)
+
+    def __post_init__(self) -> None:
+        if self.observation not in OBSERVATION_MODES:
+            raise ValueError(
+                f"observation must be one of {OBSERVATION_MODES}, got {self.observation!r}")
+        _require("LandingConfig", "dt", self.dt, 1e-3, 1.0)
+        if not isinstance(self.substeps, int | np.integer) or not 1 <= self.substeps <= 100:
+            raise ValueError(f"substeps must be an integer in [1, 100], got {self.substeps!r}")
+        if (not isinstance(self.max_episode_steps, int | np.integer)
+                or not 1 <= self.max_episode_steps <= 1_000_000):
+            raise ValueError(
+                f"max_episode_steps must be an integer in [1, 1000000], got {self.max_episode_steps!r}")
+        if self.initial.mass <= self.vehicle.dry_mass:
+            raise ValueError(
+                f"initial.mass ({self.initial.mass} kg) must exceed vehicle.dry_mass "
+                f"({self.vehicle.dry_mass} kg)")
+
+    # keyword arguments accepted by the env constructors, besides whole sub-configs
+    SHORTCUTS = {
+        "drag": ("forces", "drag"),
+        "earth_rotation": ("forces", "earth_rotation"),
+        "gravity": ("forces", "gravity"),
+        "gimbal_max_deg": ("vehicle", "gimbal_max_deg"),
+        "dry_mass": ("vehicle", "dry_mass"),
+    }
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> LandingConfig:
+        """Build a config from env keyword arguments.
+
+        Accepts the top-level fields (``observation``, ``dt``, ...), whole sub-configs as
+        dataclasses or dicts (``reward={"success": 200}``), a ``config=LandingConfig(...)``
+        base, and the shortcuts ``drag``, ``earth_rotation``, ``gravity``,
+        ``gimbal_max_deg``, ``dry_mass``. Anything else raises ``ValueError``.
+        """
+        base = kwargs.pop("config", None) or cls()
+        if not isinstance(base, LandingConfig):
+            raise ValueError(f"config must be a LandingConfig, got {type(base).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        top: dict = {}
+        nested: dict[str, dict] = {}
+        for key, value in kwargs.items():
+            if key in cls.SHORTCUTS:
+                group, name = cls.SHORTCUTS[key]
+                nested.setdefault(group, {})[name] = value
+            elif key in fields:
+                default = getattr(base, key)
+                if dataclasses.is_dataclass(default):
+                    if isinstance(value, dict):
+                        nested.setdefault(key, {}).update(value)
+                    elif isinstance(value, type(default)):
+                        top[key] = value
+                    else:
+                        raise ValueError(
+                            f"{key} must be a {type(default).__name__} or a dict of its fields")
+                else:
+                    top[key] = value
+            else:
+                allowed = sorted(set(fields) | set(cls.SHORTCUTS) | {"config"})
+                raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(allowed)}")
+        for group, changes in nested.items():
+            current = top.get(group, getattr(base, group))
+            valid = {f.name for f in dataclasses.fields(current)}
+            unknown = set(changes) - valid
+            if unknown:
+                raise ValueError(
+                    f"unknown {group} field(s) {sorted(unknown)}; allowed: {', '.join(sorted(valid))}")
+            changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
+            try:
+                top[group] = dataclasses.replace(current, **changes)
+            except TypeError as exc:  # wrong type that the dataclass could not even compare
+                raise ValueError(f"invalid {group} value: {exc}") from exc
+        return dataclasses.replace(base, **top)
+
+    def to_dict(self) -> dict:
+        """Plain-JSON form (for run records and policy files)."""
+        return dataclasses.asdict(self)
+
+    @property
+    def landing_time_limit(self) -> float:
+        return self.dt * self.max_episode_steps
+
+
+def gaussian_density(error, sigma):
+    """``exp(-e^2 / (2 sigma^2)) / (sqrt(2 pi) sigma)`` (paper section 2.3.3)."""
+    return np.exp(-0.5 * (error / sigma) ** 2) / (math.sqrt(2.0 * math.pi) * sigma)

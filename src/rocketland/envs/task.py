@@ -1,0 +1,269 @@
+"""The landing task on N rockets at once: start states, observation, reward, episode end.
+
+Both :class:`~rocketland.envs.landing.RocketLandingEnv` (N = 1) and
+:class:`~rocketland.envs.vector.RocketLandingVectorEnv` run on this one implementation, which
+is why their transitions are identical.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rocketland.envs.config import LandingConfig, gaussian_density
+from rocketland.physics import RocketModel, initial_state
+from rocketland.physics.frames import quat_to_euler, quat_to_matrix
+
+ACTION_DIM = 3
+EXTENDED_OBS_DIM = 18
+PAPER_OBS_DIM = 14
+# scales of the extended observation (see observe_extended)
+POSITION_SCALE = np.array([500.0, 2500.0, 500.0])
+VELOCITY_SCALE = np.array([50.0, 250.0, 50.0])
+RATE_SCALE = 0.5  # rad/s
+OBS_BOUND = 10.0
+STATE_KEYS = ("position", "velocity", "euler_deg", "angular_velocity", "mass")
+
+END_REASONS = (
+    "",  # still flying
+    "landed",
+    "landed_outside_zone",
+    "landed_too_fast",
+    "landed_tilted",
+    "tilt_limit",
+    "out_of_bounds",
+    "tumbling",
+    "out_of_propellant",
+    "time_limit",
+)
+
+
+def validate_actions(actions, n: int) -> np.ndarray:
+    """Shape (n, 3), finite. Values outside [-1, 1] are clipped later (documented)."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.shape == (ACTION_DIM,) and n == 1:
+        a = a[None, :]
+    if a.shape != (n, ACTION_DIM):
+        expected = f"({ACTION_DIM},)" if n == 1 else f"({n}, {ACTION_DIM})"
+        raise ValueError(f"action must have shape {expected}, got {np.shape(actions)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("action must be finite (no NaN or inf); allowed range [-1, 1]")
+    return a
+
+
+class LandingTask:
+    """Batched task logic. Stateless apart from the config and the model it builds."""
+
+    def __init__(self, config: LandingConfig):
+        self.config = config
+        self.model = RocketModel(vehicle=config.vehicle, forces=config.forces, aero=config.aero,
+                                 site=config.site)
+        self.obs_dim = EXTENDED_OBS_DIM if config.observation == "extended" else PAPER_OBS_DIM
+        self.obs_bound = OBS_BOUND if config.observation == "extended" else 1.0
+        self._lows, self._highs = config.initial.lows_highs()
+        self._propellant = config.initial.mass - config.vehicle.dry_mass
+
+    # -- start states -----------------------------------------------------------------------------
+    def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        """One Table-2 start state; the random draws, in order: x, z, vx, vz, phi, psi."""
+        x, z, vx, vz, phi, psi = rng.uniform(self._lows, self._highs)
+        init = self.config.initial
+        return initial_state([x, init.altitude, z], [vx, init.vy, vz],
+                             euler_deg=[phi, psi, init.roll_deg],
+                             angular_velocity=init.angular_velocity, mass=init.mass)
+
+    def state_from_dict(self, spec: dict) -> np.ndarray:
+        """A start state from ``{"position", "velocity", "euler_deg", "angular_velocity",
+        "mass"}`` (position and velocity required)."""
+        if not isinstance(spec, dict):
+            raise ValueError("options['initial_state'] must be a dict")
+        unknown = set(spec) - set(STATE_KEYS)
+        if unknown:
+            raise ValueError(f"unknown initial_state key(s) {sorted(unknown)}; allowed: {STATE_KEYS}")
+        for key in ("position", "velocity"):
+            if key not in spec:
+                raise ValueError(f"initial_state needs '{key}' (launch frame, [x, y, z])")
+        init = self.config.initial
+        mass = float(spec.get("mass", init.mass))
+        if not np.isfinite(mass) or not self.config.vehicle.dry_mass < mass <= 1e7:
+            raise ValueError(
+                f"initial_state mass must be in ({self.config.vehicle.dry_mass}, 1e7] kg, got {mass}")
+        x = initial_state(spec["position"], spec["velocity"],
+                          euler_deg=spec.get("euler_deg", (-90.0, 0.0, init.roll_deg)),
+                          angular_velocity=spec.get("angular_velocity", (0.0, 0.0, 0.0)), mass=mass)
+        if x[1] <= 0:
+            raise ValueError(f"initial_state position y must be > 0 m (above the pad), got {x[1]}")
+        return x
+
+    # -- observation --------------------------------------------------------------------------------
+    def observe(self, states: np.ndarray, prev_actions: np.ndarray) -> np.ndarray:
+        if self.config.observation == "extended":
+            obs = self.observe_extended(states, prev_actions)
+        else:
+            obs = self.observe_paper(states, prev_actions)
+        return np.clip(obs, -self.obs_bound, self.obs_bound).astype(np.float32)
+
+    def observe_extended(self, states, prev_actions):
+        """Scaled position and velocity, tail direction (body x in launch axes), roll as
+        (sin, cos), scaled body rates, propellant fraction left, previous action."""
+        rot = quat_to_matrix(states[:, 6:10])
+        _, _, roll = quat_to_euler(states[:, 6:10]).T
+        return np.concatenate([
+            states[:, 0:3] / POSITION_SCALE,
+            states[:, 3:6] / VELOCITY_SCALE,
+            rot[:, :, 0],
+            np.sin(roll)[:, None],
+            np.cos(roll)[:, None],
+            states[:, 10:13] / RATE_SCALE,
+            ((states[:, 13] - self.config.vehicle.dry_mass) / self._propellant)[:, None],
+            prev_actions,
+        ], axis=1)
+
+    def observe_paper(self, states, prev_actions):
+        """Paper section 2.3.2: ``[r/|r|, v/|v|, sin theta_v, sin(phi+90), sin psi, sin gamma,
+        cos gamma, a_prev]`` (14 numbers). The paper prints ``cos psi`` where its text says the
+        roll needs sine and cosine; ``cos gamma`` is used (SPEC section 7)."""
+        r, v = states[:, 0:3], states[:, 3:6]
+        euler = quat_to_euler(states[:, 6:10])
+        cos_tv = velocity_target_cosine(r, v)
+        sin_tv = np.sqrt(np.clip(1.0 - cos_tv**2, 0.0, 1.0))
+        return np.concatenate([
+            _unit(r), _unit(v), sin_tv[:, None],
+            np.sin(euler[:, 0] + np.pi / 2)[:, None], np.sin(euler[:, 1])[:, None],
+            np.sin(euler[:, 2])[:, None], np.cos(euler[:, 2])[:, None],
+            prev_actions,
+        ], axis=1)
+
+    # -- dynamics + reward + termination ---------------------------------------------------------------
+    def step(self, states: np.ndarray, actions: np.ndarray):
+        """Advance N rockets one control period.
+
+        Returns ``(next_states, reward, terms, terminated, outcome)``; ``terms`` maps each
+        reward component to an (N,) array (they sum to ``reward``); ``outcome`` holds
+        ``success``, ``success_5m`` and ``end_reason`` (index into :data:`END_REASONS`) arrays
+        plus ``burn_fraction`` (the share of the period flown before touchdown).
+        """
+        cfg = self.config
+        n = states.shape[0]
+        actions = np.clip(actions, -1.0, 1.0)
+        controls = np.ascontiguousarray(cfg.vehicle.action_to_control(actions))
+        nxt = np.empty_like(states)
+        self.model.step_unchecked(states, controls, cfg.dt, cfg.substeps, nxt)
+
+        touchdown = nxt[:, 1] <= 0.0
+        burn_fraction = np.ones(n)
+        if np.any(touchdown):
+            idx = np.flatnonzero(touchdown)
+            nxt[idx], burn_fraction[idx] = self._touchdown_states(states[idx], nxt[idx], controls[idx])
+
+        euler_deg = np.degrees(quat_to_euler(nxt[:, 6:10]))
+        success, success_5m, landing_reason = self._judge_landing(nxt, euler_deg)
+        end_reason = np.zeros(n, dtype=np.int64)
+        end_reason[touchdown] = landing_reason[touchdown]
+        flying = ~touchdown
+        lim = cfg.failure
+        tilt = np.maximum(np.abs(euler_deg[:, 0] + 90.0), np.abs(euler_deg[:, 1]))
+        checks = (
+            ("out_of_propellant", nxt[:, 13] <= cfg.vehicle.dry_mass + 1e-9),
+            ("tumbling", np.max(np.abs(nxt[:, 10:13]), axis=1) > lim.max_angular_rate),
+            ("out_of_bounds", (np.maximum(np.abs(nxt[:, 0]), np.abs(nxt[:, 2])) > lim.max_horizontal_distance)
+             | (nxt[:, 1] > lim.max_altitude)),
+            ("tilt_limit", tilt > lim.max_tilt_deg),
+        )
+        for name, failed in checks:  # the last listed wins when several hold
+            end_reason[flying & failed] = END_REASONS.index(name)
+        terminated = end_reason != 0
+        success &= touchdown
+
+        terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
+                                  terminated & ~success)
+        reward = sum(terms.values())
+        outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
+                   "burn_fraction": burn_fraction}
+        return nxt, reward, terms, terminated, outcome
+
+    def _touchdown_states(self, before, after, controls):
+        """Locate the y = 0 crossing inside the step and integrate exactly to it.
+
+        A cubic Hermite fit of y(t) through both ends (values and vertical speeds) gives the
+        first guess; one RK4 step of that length from the start of the period, then a Newton
+        correction on y, puts the crossing within millimetres."""
+        dt = self.config.dt
+        y0, y1 = before[:, 1], after[:, 1]
+        d0, d1 = before[:, 4] * dt, after[:, 4] * dt
+        lo, hi = np.zeros_like(y0), np.ones_like(y0)
+        for _ in range(40):  # bisection on the Hermite cubic (monotone enough near the ground)
+            s = 0.5 * (lo + hi)
+            s2, s3 = s * s, s * s * s
+            y = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * d0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * d1
+            above = y > 0
+            lo = np.where(above, s, lo)
+            hi = np.where(above, hi, s)
+        s = 0.5 * (lo + hi)
+        for _ in range(2):
+            state = self._partial_step(before, controls, s * dt)
+            vy = np.minimum(state[:, 4], -1e-6)
+            s = np.clip(s - state[:, 1] / (vy * dt), 1e-9, 1.0)
+        state = self._partial_step(before, controls, s * dt)
+        return state, s
+
+    def _partial_step(self, states, controls, durations):
+        out = np.empty_like(states)
+        for i in range(states.shape[0]):  # touchdowns are rare: one call per touching rocket
+            self.model.step_unchecked(states[i:i + 1], controls[i:i + 1], float(durations[i]),
+                                      self.config.substeps, out[i:i + 1])
+        return out
+
+    def _judge_landing(self, states, euler_deg):
+        crit = self.config.success
+        x, z = states[:, 0], states[:, 2]
+        in_zone = (np.abs(x) <= crit.zone_half_width) & (np.abs(z) <= crit.zone_half_width)
+        in_strict = (np.abs(x) <= crit.zone_half_width_strict) & (np.abs(z) <= crit.zone_half_width_strict)
+        slow = (np.abs(states[:, 4]) < crit.max_vertical_speed) & (
+            np.hypot(states[:, 3], states[:, 5]) < crit.max_horizontal_speed)
+        attitude_error = np.abs(euler_deg - np.array([-90.0, 0.0, 0.0]))
+        attitude_error[:, 0] = np.abs((euler_deg[:, 0] + 90.0 + 180.0) % 360.0 - 180.0)
+        upright = np.all(attitude_error <= crit.max_attitude_error_deg, axis=1)
+        success = in_zone & slow & upright
+        reason = np.full(states.shape[0], END_REASONS.index("landed"))
+        reason[~upright] = END_REASONS.index("landed_tilted")
+        reason[~in_zone] = END_REASONS.index("landed_outside_zone")
+        reason[~slow] = END_REASONS.index("landed_too_fast")
+        return success, success & in_strict, reason
+
+    def reward_terms(self, states, euler_deg, thrust, success, failed):
+        """Paper section 2.3.3, one (N,) array per component."""
+        rw = self.config.reward
+        sig = np.asarray(rw.position_sigma)
+        asig = np.asarray(rw.angle_sigma_deg)
+        errors = np.stack([euler_deg[:, 0] + 90.0, euler_deg[:, 1], euler_deg[:, 2]], axis=1)
+        return {
+            "success": rw.success * success,
+            "fail": -rw.fail * failed,
+            "fuel": -rw.fuel * thrust / self.config.vehicle.isp,
+            "position": rw.position / 3.0 * gaussian_density(states[:, 0:3], sig).sum(axis=1),
+            "velocity": rw.velocity * velocity_target_cosine(states[:, 0:3], states[:, 3:6]),
+            "angle": rw.angle / 3.0 * gaussian_density(errors, asig).sum(axis=1),
+        }
+
+    # -- reporting ------------------------------------------------------------------------------------
+    @staticmethod
+    def state_dict(states: np.ndarray) -> dict[str, np.ndarray]:
+        """The true state(s) under the ``initial_state`` keys (arrays with a leading N)."""
+        return {
+            "position": states[:, 0:3].copy(),
+            "velocity": states[:, 3:6].copy(),
+            "euler_deg": np.degrees(quat_to_euler(states[:, 6:10])),
+            "angular_velocity": states[:, 10:13].copy(),
+            "mass": states[:, 13].copy(),
+        }
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.where(norm > 1e-9, v / np.maximum(norm, 1e-12), 0.0)
+
+
+def velocity_target_cosine(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """cos(theta_v): angle between the velocity and the direction from the rocket to the pad
+    (paper 2.3.2); 0 where either vector vanishes."""
+    return np.sum(_unit(v) * _unit(-r), axis=1)

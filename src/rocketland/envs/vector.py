@@ -1,0 +1,118 @@
+"""A batched vector env on the batched physics: N rockets stepped by one kernel call."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from rocketland.envs.config import LandingConfig
+from rocketland.envs.task import ACTION_DIM, END_REASONS, LandingTask, validate_actions
+
+
+class RocketLandingVectorEnv(VectorEnv):
+    """``num_envs`` independent landings stepped together.
+
+    Transitions equal those of ``num_envs`` :class:`RocketLandingEnv` instances (inside the
+    registration's time limit) seeded with ``seed + i``: each sub-env has its own generator,
+    drawn from in the same order.
+
+    Autoreset is gymnasium's SAME_STEP mode: where ``terminated | truncated``, the returned
+    observation is already the first of the next episode, and the last one is in
+    ``info["final_obs"]`` (mask ``info["_final_obs"]``). ``info`` holds, per env, ``success``,
+    ``success_5m``, ``end_reason`` (strings; "" while flying, "time_limit" on truncation),
+    ``landing_point``, ``touchdown_velocity``, ``episode_return``, ``episode_length`` and
+    ``propellant_used``, valid where the episode ended, and ``reward_terms`` every step.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int, seed: int | None = None, **kwargs: Any):
+        if not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.config = LandingConfig.from_kwargs(**kwargs)
+        self.task = LandingTask(self.config)
+        self.num_envs = int(num_envs)
+        bound = self.task.obs_bound
+        self.single_observation_space = spaces.Box(-bound, bound, (self.task.obs_dim,), np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        if seed is not None:
+            self._seed(seed)
+        n = self.num_envs
+        self._states = np.zeros((n, 14))
+        self._states[:, 6] = 1.0
+        self._states[:, 13] = self.config.initial.mass
+        self._prev = np.zeros((n, ACTION_DIM))
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._returns = np.zeros(n)
+        self._needs_reset = True
+
+    def _seed(self, seed: int | list[int]) -> None:
+        seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int | np.integer) else list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seeds)}")
+        self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        if seed is not None:
+            self._seed(seed)
+        if options:
+            raise ValueError("RocketLandingVectorEnv.reset takes no options; set exact states with "
+                             "RocketLandingEnv.reset(options={'initial_state': ...})")
+        for i in range(self.num_envs):
+            self._reset_one(i)
+        self._needs_reset = False
+        return self.task.observe(self._states, self._prev), {}
+
+    def _reset_one(self, i: int) -> None:
+        self._states[i] = self.task.sample_initial_state(self._rngs[i])
+        self._prev[i] = 0.0
+        self._steps[i] = 0
+        self._returns[i] = 0.0
+
+    def step(self, actions):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        a = validate_actions(actions, self.num_envs)
+        start_mass = self.config.initial.mass
+        nxt, reward, terms, terminated, outcome = self.task.step(self._states, a)
+        self._states = nxt
+        self._prev = np.clip(a, -1.0, 1.0)
+        self._steps += 1
+        self._returns += reward
+        # as gymnasium's TimeLimit: truncated can be set together with terminated
+        truncated = self._steps >= self.config.max_episode_steps
+        obs = self.task.observe(nxt, self._prev)
+        done = terminated | truncated
+        reasons = outcome["end_reason"].copy()
+        reasons[truncated & ~terminated] = END_REASONS.index("time_limit")
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "success": outcome["success"],
+            "success_5m": outcome["success_5m"],
+            "end_reason": np.array([END_REASONS[k] for k in reasons], dtype=object),
+            "landing_point": nxt[:, [0, 2]].copy(),
+            "touchdown_velocity": nxt[:, 3:6].copy(),
+            "episode_return": self._returns.copy(),
+            "episode_length": self._steps.copy(),
+            "propellant_used": start_mass - nxt[:, 13],
+        }
+        if np.any(done):
+            info["final_obs"] = obs.copy()
+            info["_final_obs"] = done.copy()
+            for i in np.flatnonzero(done):
+                self._reset_one(int(i))
+            obs = self.task.observe(self._states, self._prev)
+        return obs, reward.astype(np.float64), terminated, truncated, info
+
+    @property
+    def states(self) -> np.ndarray:
+        """The (N, 14) physics states (a copy)."""
+        return self._states.copy()

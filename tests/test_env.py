@@ -1,0 +1,286 @@
+"""The Gymnasium environment: API conformance, reproducibility, physics sanity, edge cases."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import rocketland  # noqa: F401  (registers the env)
+from rocketland.envs import ENV_ID, LandingConfig, RocketLandingEnv, make_vector_env
+from rocketland.physics.constants import STANDARD_GRAVITY
+
+FLAT_VACUUM = {"drag": False, "earth_rotation": False, "gravity": "uniform"}
+
+
+def hover_action(mass: float, config: LandingConfig) -> np.ndarray:
+    """Normalised throttle that balances uniform gravity, straight gimbal."""
+    v = config.vehicle
+    thrust = mass * STANDARD_GRAVITY
+    return np.array([(thrust - 0.5 * (v.thrust_max + v.thrust_min)) / (0.5 * (v.thrust_max - v.thrust_min)), 0, 0])
+
+
+def test_check_env_passes_without_warnings():
+    for observation in ("extended", "paper"):
+        env = gym.make(ENV_ID, observation=observation)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_registration_has_time_limit_and_make_works():
+    env = gym.make(ENV_ID)
+    assert env.spec.max_episode_steps == 400
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    assert set(info["state"]) == {"position", "velocity", "euler_deg", "angular_velocity", "mass"}
+
+
+def test_seeded_resets_and_steps_are_reproducible():
+    def rollout(seed):
+        env = gym.make(ENV_ID)
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        out = [obs]
+        for _ in range(50):
+            obs, r, term, trunc, _ = env.step(rng.uniform(-1, 1, 3))
+            out.append(np.append(obs, r))
+            if term or trunc:
+                break
+        return out
+
+    a, b, c = rollout(3), rollout(3), rollout(4)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_pickling_round_trips():
+    env = RocketLandingEnv(observation="paper", reward={"success": 123.0})
+    env.reset(seed=5)
+    env.step(np.zeros(3))
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.config == env.config
+    np.testing.assert_array_equal(clone.physics_state, env.physics_state)
+    a, b = env.step(np.ones(3) * 0.3), clone.step(np.ones(3) * 0.3)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1] == b[1]
+
+
+def test_exact_initial_state_and_info_state_round_trip():
+    env = RocketLandingEnv()
+    spec = {"position": [12.0, 2400.0, -30.0], "velocity": [1.0, -200.0, 2.0],
+            "euler_deg": [-88.0, 2.0, 1.0], "angular_velocity": [0.0, 0.01, -0.02], "mass": 34_000.0}
+    _, info = env.reset(options={"initial_state": spec})
+    for key, value in spec.items():
+        np.testing.assert_allclose(info["state"][key], value, atol=1e-9)
+
+
+def test_invalid_arguments_actions_and_states_raise_clear_errors():
+    with pytest.raises(ValueError, match="unknown argument 'dragg'"):
+        RocketLandingEnv(dragg=False)
+    with pytest.raises(ValueError, match="observation"):
+        RocketLandingEnv(observation="pixels")
+    with pytest.raises(ValueError, match="dt"):
+        RocketLandingEnv(dt=-1)
+    with pytest.raises(ValueError, match="unknown reward field"):
+        RocketLandingEnv(reward={"bonus": 1.0})
+    with pytest.raises(ValueError, match="thrust_min"):
+        RocketLandingEnv(vehicle={"thrust_min": 1e6})
+    env = RocketLandingEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0, 0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(4))
+    with pytest.raises(ValueError, match="position y"):
+        env.reset(options={"initial_state": {"position": [0, -1, 0], "velocity": [0, 0, 0]}})
+    with pytest.raises(ValueError, match="mass"):
+        env.reset(options={"initial_state": {"position": [0, 10, 0], "velocity": [0, 0, 0], "mass": 1.0}})
+    with pytest.raises(ValueError, match="unknown initial_state key"):
+        env.reset(options={"initial_state": {"position": [0, 10, 0], "velocity": [0, 0, 0], "speed": 1}})
+
+
+def test_out_of_box_actions_are_clipped():
+    a, b = RocketLandingEnv(), RocketLandingEnv()
+    a.reset(seed=2)
+    b.reset(seed=2)
+    oa = a.step(np.array([5.0, -3.0, 2.0]))
+    ob = b.step(np.array([1.0, -1.0, 1.0]))
+    np.testing.assert_array_equal(oa[0], ob[0])
+
+
+def test_full_thrust_from_nominal_stops_about_380_m_up():
+    # SPEC section 11: drag-free, non-rotating, full thrust from the start stops ~380 m up
+    env = RocketLandingEnv(**FLAT_VACUUM)
+    env.reset(options={"initial_state": {"position": [0, 2500, 0], "velocity": [0, -230, 0]}})
+    lowest = np.inf
+    for _ in range(400):
+        _, _, term, _, info = env.step(np.array([1.0, 0, 0]))
+        lowest = min(lowest, info["state"]["position"][1])
+        if info["state"]["velocity"][1] >= 0 or term:
+            break
+    assert info["state"]["velocity"][1] >= 0 and not term
+    # closed form (rocket equation): v(t) = v0 + ve ln(m0/m(t)) - g t = 0 gives the stop time,
+    # y(t) = y0 + v0 t + ve (t - m(t)/k ln(m0/m(t))) - g t^2/2 the height there
+    from scipy.optimize import brentq
+
+    vehicle = env.config.vehicle
+    ve, m0, k, g = vehicle.exhaust_velocity, 35_000.0, vehicle.thrust_max / vehicle.exhaust_velocity, STANDARD_GRAVITY
+    t_stop = brentq(lambda t: -230 + ve * np.log(m0 / (m0 - k * t)) - g * t, 1.0, 30.0)
+    m_t = m0 - k * t_stop
+    y_stop = 2500 - 230 * t_stop + ve * (t_stop - m_t / k * np.log(m0 / m_t)) - 0.5 * g * t_stop**2
+    assert y_stop == pytest.approx(380, abs=10)  # SPEC section 11's figure
+    # sampled every 0.1 s around a minimum where |v| < 1.3 m/s: within 0.1 m
+    assert lowest == pytest.approx(y_stop, abs=0.1)
+
+
+def test_minimum_thrust_crashes_with_the_right_reason():
+    env = RocketLandingEnv()
+    env.reset(options={"initial_state": {"position": [0, 2500, 0], "velocity": [0, -230, 0]}})
+    for _ in range(400):
+        _, reward, term, _, info = env.step(np.array([-1.0, 0, 0]))
+        if term:
+            break
+    assert term and not info["success"]
+    assert info["end_reason"] == "landed_too_fast"
+    assert info["reward_terms"]["fail"] == -env.config.reward.fail
+    assert abs(info["touchdown_velocity"][1]) > 100
+    # touchdown located inside the step: the reported point is on the ground
+    assert abs(info["state"]["position"][1]) < 0.05
+
+
+@pytest.mark.parametrize("x, vy, expect_success, reason", [
+    (9.9, -1.0, True, "landed"),
+    (10.1, -1.0, False, "landed_outside_zone"),
+    (0.0, -1.9, True, "landed"),
+    (0.0, -2.1, False, "landed_too_fast"),
+])
+def test_success_boundary_cases_land_on_the_right_side(x, vy, expect_success, reason):
+    env = RocketLandingEnv(**FLAT_VACUUM)
+    mass = 30_000.0
+    env.reset(options={"initial_state": {"position": [x, 0.02, 0.0], "velocity": [0.0, vy, 0.0],
+                                         "mass": mass}})
+    _, reward, term, _, info = env.step(hover_action(mass, env.config))
+    assert term
+    assert info["success"] is expect_success
+    assert info["end_reason"] == reason
+    assert info["touchdown_velocity"][1] == pytest.approx(vy, abs=0.02)
+    assert info["landing_point"][0] == pytest.approx(x, abs=1e-3)
+    bonus = env.config.reward.success if expect_success else -env.config.reward.fail
+    assert info["reward_terms"]["success" if expect_success else "fail"] == bonus
+
+
+def test_strict_zone_reported_beside_c1():
+    env = RocketLandingEnv(**FLAT_VACUUM)
+    env.reset(options={"initial_state": {"position": [7.0, 0.02, 0.0], "velocity": [0.0, -1.0, 0.0],
+                                         "mass": 30_000.0}})
+    _, _, term, _, info = env.step(hover_action(30_000.0, env.config))
+    assert term and info["success"] and not info["success_5m"]
+
+
+def test_tilt_limit_and_propellant_failures():
+    env = RocketLandingEnv(**FLAT_VACUUM)
+    env.reset(options={"initial_state": {"position": [0, 2000, 0], "velocity": [0, 0, 0],
+                                         "euler_deg": [-90, 0, 0], "angular_velocity": [0, 0, 0.8]}})
+    for _ in range(100):
+        _, _, term, _, info = env.step(np.zeros(3))
+        if term:
+            break
+    assert term and info["end_reason"] == "tilt_limit"
+    env = RocketLandingEnv(**FLAT_VACUUM, dry_mass=34_900.0)
+    env.reset(options={"initial_state": {"position": [0, 2000, 0], "velocity": [0, 0, 0]}})
+    for _ in range(100):
+        _, _, term, _, info = env.step(np.array([1.0, 0, 0]))
+        if term:
+            break
+    assert term and info["end_reason"] == "out_of_propellant"
+
+
+def test_paper_observation_is_unit_vectors():
+    env = RocketLandingEnv(observation="paper")
+    obs, _ = env.reset(options={"initial_state": {"position": [300, 2500, -400], "velocity": [3, -230, 1]}})
+    r = np.array([300, 2500, -400.0])
+    np.testing.assert_allclose(obs[0:3], r / np.linalg.norm(r), atol=1e-6)
+    assert np.linalg.norm(obs[3:6]) == pytest.approx(1.0, abs=1e-6)
+    assert obs.shape == (14,)
+
+
+# --- property-based -------------------------------------------------------------------------
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-1400, 1400), y=st.floats(0.1, 3400), z=st.floats(-1400, 1400),
+    vx=st.floats(-100, 100), vy=st.floats(-400, 100), vz=st.floats(-100, 100),
+    phi=st.floats(-130, -50), psi=st.floats(-40, 40), gamma=st.floats(-180, 180),
+    w=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
+    mass=st.floats(27_001, 40_000),
+    actions=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=8),
+    observation=st.sampled_from(["extended", "paper"]),
+)
+def test_no_nan_or_inf_ever_leaves_the_env_and_terms_sum(x, y, z, vx, vy, vz, phi, psi, gamma, w, mass,
+                                                         actions, observation):
+    env = RocketLandingEnv(observation=observation)
+    obs, _ = env.reset(options={"initial_state": {
+        "position": [x, y, z], "velocity": [vx, vy, vz], "euler_deg": [phi, psi, gamma],
+        "angular_velocity": list(w), "mass": mass}})
+    assert np.all(np.isfinite(obs)) and env.observation_space.contains(obs)
+    for a in actions:
+        obs, reward, term, _, info = env.step(np.array(a))
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        assert env.observation_space.contains(obs)
+        assert sum(info["reward_terms"].values()) == pytest.approx(reward, rel=1e-12, abs=1e-12)
+        if term:
+            break
+
+
+# --- vector env -----------------------------------------------------------------------------
+def test_vector_env_matches_single_envs_exactly_over_200_random_steps():
+    n, seed = 6, 11
+    venv = make_vector_env(n, seed=seed, max_episode_steps=60)
+    singles = [gym.make(ENV_ID, max_episode_steps=60) for _ in range(n)]
+    obs_v, _ = venv.reset()
+    obs_s = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(obs_v, obs_s)
+    rng = np.random.default_rng(0)
+    episodes_ended = 0
+    for _ in range(200):
+        actions = rng.uniform(-1, 1, size=(n, 3))
+        obs_v, r_v, term_v, trunc_v, info = venv.step(actions)
+        for i, env in enumerate(singles):
+            o, r, term, trunc, inf = env.step(actions[i])
+            assert r == r_v[i] and term == term_v[i] and trunc == trunc_v[i]
+            if term or trunc:
+                episodes_ended += 1
+                np.testing.assert_array_equal(info["final_obs"][i], o)
+                if term:
+                    assert inf["success"] == info["success"][i]
+                    assert inf["end_reason"] == info["end_reason"][i]
+                o, _ = env.reset()
+            np.testing.assert_array_equal(obs_v[i], o)
+    assert episodes_ended >= n  # the autoreset path was exercised
+
+
+def test_vector_env_is_a_gymnasium_vector_env():
+    venv = make_vector_env(4, seed=0)
+    assert isinstance(venv, gym.vector.VectorEnv)
+    obs, _ = venv.reset()
+    assert venv.observation_space.contains(obs)
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(np.zeros((3, 3)))
+
+
+def test_render_rgb_array():
+    env = RocketLandingEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(3))
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+    assert img.std() > 0  # something was drawn
