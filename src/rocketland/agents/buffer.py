@@ -1,0 +1,107 @@
+"""Replay buffer: preallocated NumPy ring buffer of (obs, action, reward, next_obs, terminated).
+
+The one subtle part of off-policy training with vector environments lives here, in
+:meth:`ReplayBuffer.add_vector_step` and nowhere else:
+
+* Gymnasium's SAME_STEP autoreset hands back, for an env whose episode just ended, the *first*
+  observation of the next episode; the true last observation is ``info["final_obs"][i]``. The
+  transition must be stored with the true last observation, or the critic would bootstrap
+  from an unrelated state.
+* Only ``terminated`` (the MDP reached an absorbing state: landed, crashed) stops
+  bootstrapping. ``truncated`` (time limit, or a checkpoint cutting the episode) is not a
+  property of the task, so the target still bootstraps from ``next_obs``: we store
+  ``terminated`` alone as the done mask (Pardo et al. 2018, "Time Limits in RL").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def true_next_obs(next_obs: np.ndarray, infos: dict[str, Any], done: np.ndarray) -> np.ndarray:
+    """Replace autoreset first-observations with the real final observation where ``done``."""
+    real = np.array(next_obs, copy=True)
+    if not np.any(done):
+        return real
+    if "final_obs" not in infos:
+        raise ValueError(
+            "vector env ended an episode without info['final_obs']: build it with "
+            "autoreset_mode=AutoresetMode.SAME_STEP")
+    mask = infos.get("_final_obs", done)
+    for i in np.flatnonzero(mask):
+        real[i] = infos["final_obs"][i]
+    return real
+
+
+class ReplayBuffer:
+    """Ring buffer with room for ``capacity`` transitions, all arrays allocated up front."""
+
+    ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated")
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1_000_000):
+        self.obs_dim, self.act_dim, self.capacity = int(obs_dim), int(act_dim), int(capacity)
+        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
+        self.rewards = np.zeros((capacity,), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        # the bootstrap mask: 1 where the next state is absorbing (terminated), 0 otherwise
+        self.terminated = np.zeros((capacity,), dtype=np.float32)
+        self.pos = 0  # next slot to write
+        self.size = 0  # number of valid transitions
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, obs, actions, rewards, next_obs, terminated) -> None:
+        """Store a batch of transitions whose ``next_obs`` is already the true next state."""
+        n = len(rewards)
+        idx = (self.pos + np.arange(n)) % self.capacity
+        self.obs[idx] = obs
+        self.actions[idx] = actions
+        self.rewards[idx] = rewards
+        self.next_obs[idx] = next_obs
+        self.terminated[idx] = terminated
+        self.pos = int((self.pos + n) % self.capacity)
+        self.size = int(min(self.size + n, self.capacity))
+
+    def add_vector_step(self, obs, actions, rewards, next_obs, terminated, truncated,
+                        infos: dict[str, Any]) -> None:
+        """Store one step of a SAME_STEP-autoreset vector env (see module docstring)."""
+        terminated = np.asarray(terminated, dtype=bool)
+        truncated = np.asarray(truncated, dtype=bool)
+        real_next = true_next_obs(next_obs, infos, terminated | truncated)
+        self.add(obs, actions, rewards, real_next, terminated.astype(np.float32))
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Uniform sample with replacement (as SB3 and CleanRL do)."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = rng.integers(0, self.size, size=batch_size)
+        return {name: getattr(self, name)[idx] for name in self.ARRAYS}
+
+    # --- persistence: plain numeric arrays only, so loading never needs pickle -------------
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        arrays = {name: getattr(self, name)[: self.size] for name in self.ARRAYS}
+        arrays["meta"] = np.array([self.pos, self.size, self.capacity, self.obs_dim,
+                                   self.act_dim], dtype=np.int64)
+        return arrays
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        try:
+            pos, size, capacity, obs_dim, act_dim = (int(v) for v in arrays["meta"])
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"replay buffer file lacks valid metadata: {exc}") from exc
+        if (capacity, obs_dim, act_dim) != (self.capacity, self.obs_dim, self.act_dim):
+            raise ValueError(
+                f"replay buffer was saved with capacity/obs_dim/act_dim "
+                f"{(capacity, obs_dim, act_dim)}, this run has "
+                f"{(self.capacity, self.obs_dim, self.act_dim)}")
+        for name in self.ARRAYS:
+            data = arrays[name]
+            if data.shape[0] != size:
+                raise ValueError(f"replay buffer array {name!r} has {data.shape[0]} rows, "
+                                 f"expected {size}")
+            getattr(self, name)[:size] = data
+        self.pos, self.size = pos, size

@@ -1,0 +1,266 @@
+"""Typed, validated configuration for the agents and the training run.
+
+Every hyperparameter is a dataclass field whose metadata carries the allowed range and a
+one-line reason for its default (rendered into ``docs/agents.md`` and used in error messages).
+Configs come from TOML files with up to three tables::
+
+    preset = "paper"            # optional: start from a named preset
+    [agent]                      # AgentConfig fields
+    beta = 0.05
+    [run]                        # RunConfig fields
+    total_steps = 2_000_000
+    [env_kwargs]                 # passed verbatim to the environment constructor
+    observation = "extended"
+
+An unknown key or an out-of-range value raises ValueError naming the field and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ALGOS = ("ddpg", "td3", "sd3")
+PRESETS = ("paper", "sb3")
+
+
+def _f(default: Any, reason: str, *, lo: float | None = None, hi: float | None = None,
+       choices: tuple | None = None, paper: bool = False) -> Any:
+    """A field with its validation range and the reason for its default."""
+    meta = {"reason": reason, "lo": lo, "hi": hi, "choices": choices, "paper": paper}
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: tuple(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class AgentConfig:
+    """Hyperparameters of DDPG / TD3 / SD3. Defaults = the paper's Table 3 where it gives a value."""
+
+    algo: str = _f("sd3", "the paper's method", choices=ALGOS)
+    # --- paper Table 3 -------------------------------------------------------------------
+    buffer_size: int = _f(1_000_000, "paper Table 3", lo=1, hi=100_000_000, paper=True)
+    gamma: float = _f(0.99, "paper Table 3", lo=0.0, hi=1.0, paper=True)
+    actor_lr: float = _f(5e-5, "paper Table 3", lo=1e-8, hi=1.0, paper=True)
+    critic_lr: float = _f(5e-5, "paper Table 3", lo=1e-8, hi=1.0, paper=True)
+    target_noise: float = _f(
+        0.05, "paper Table 3 (sigma-bar, target policy smoothing std, in action units)",
+        lo=0.0, hi=10.0, paper=True)
+    target_noise_clip: float = _f(
+        0.05, "paper Table 3 (c, the smoothing noise is clipped to +-c)", lo=0.0, hi=10.0,
+        paper=True)
+    # --- not given by the paper ----------------------------------------------------------
+    batch_size: int = _f(256, "SB3/CleanRL TD3 default; fills the bf16 matmul tiles",
+                         lo=1, hi=65_536)
+    hidden_sizes: tuple[int, ...] = _f(
+        (256, 256), "Fujimoto et al. / SB3 TD3 width, enough for a 15-number observation",
+        lo=1, hi=4096)
+    tau: float = _f(0.005, "Polyak rate of TD3, SD3 and SB3", lo=0.0, hi=1.0)
+    exploration_noise: float = _f(
+        0.1, "Gaussian action noise std of TD3/SD3 (10% of the [-1, 1] range)", lo=0.0, hi=10.0)
+    learning_starts: int = _f(
+        10_000, "uniform-random warm-up steps before learning, as in TD3/SD3 code",
+        lo=0, hi=100_000_000)
+    updates_per_step: int = _f(
+        1, "gradient updates per environment step (per vector step: times num_envs)",
+        lo=1, hi=1000)
+    policy_delay: int = _f(
+        2, "TD3 only: actor and targets updated every 2nd critic update (Fujimoto et al.); "
+        "DDPG and SD3 always use 1", lo=1, hi=100)
+    beta: float = _f(
+        0.05, "SD3 softmax inverse temperature; authors used 0.001-500 by reward scale, 0.05 "
+        "for BipedalWalker/Hopper/Humanoid", lo=0.0, hi=math.inf)
+    num_noise_samples: int = _f(50, "SD3 K, the authors' default", lo=1, hi=10_000)
+    importance_sampling: bool = _f(
+        False, "SD3: divide softmax weights by the noise density; authors' default is off")
+    batched_pair_targets: bool = _f(
+        True, "SD3: compute both pairs' targets in one pass from the targets as they stand at "
+        "the start of the update (pair 2 then sees target critic 1 one soft update older); "
+        "false = the authors' strictly sequential order")
+    target_precision: str = _f(
+        "auto", "SD3 no-grad target: 'auto' = bf16 where the CPU has AMX-bf16 or on CUDA, "
+        "else fp32", choices=("auto", "bf16", "fp32"))
+    max_grad_norm: float = _f(
+        0.0, "gradient-norm clipping, 0 = off (none of DDPG/TD3/SD3 clip)", lo=0.0, hi=1e9)
+
+
+@dataclass
+class RunConfig:
+    """How a training run is driven: environment, length, logging, evaluation, checkpoints."""
+
+    env_id: str = _f("rocketland/RocketLanding-v0", "the task of this project")
+    seed: int = _f(0, "explicit seed: every random number of a run derives from it",
+                   lo=0, hi=2**31 - 1)
+    total_steps: int = _f(3_000_000, "about 10k rocket episodes, the paper trains ~7000",
+                          lo=1, hi=10**12)
+    num_envs: int = _f(1, "one env like the paper; more envs collect faster per update",
+                       lo=1, hi=1024)
+    device: str = _f("auto", "'auto' = cuda when a GPU is present, else cpu",
+                     choices=("auto", "cpu", "cuda"))
+    num_threads: int = _f(0, "torch CPU threads; 0 = all cores this process may use",
+                          lo=0, hi=1024)
+    eval_every: int = _f(50_000, "env steps between deterministic evaluations", lo=0,
+                         hi=10**12)
+    eval_episodes: int = _f(10, "fixed seeded evaluation cases", lo=1, hi=10_000)
+    eval_seed: int = _f(1_000_000, "seed of the first evaluation case (case i uses +i)",
+                        lo=0, hi=2**31 - 1)
+    checkpoint_every: int = _f(100_000, "env steps between checkpoints (0 = only at the end)",
+                               lo=0, hi=10**12)
+    log_every: int = _f(1_000, "env steps between loss/SPS log rows", lo=1, hi=10**12)
+    deterministic_torch: bool = _f(True, "torch.use_deterministic_algorithms: same seed, "
+                                   "same machine, same result")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a ``rocketland train`` run needs; saved into checkpoints and policy files."""
+
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["agent"]["hidden_sizes"] = list(self.agent.hidden_sizes)
+        return out
+
+
+# ---------------------------------------------------------------------------------------
+# presets
+
+def preset(name: str, algo: str = "sd3") -> AgentConfig:
+    """``paper``: Table 3 values, rest as documented defaults. ``sb3``: Stable-Baselines3's TD3
+    defaults (lr 1e-3, target noise 0.2 clipped at 0.5, 100 warm-up steps), handy for
+    small benchmark tasks such as Pendulum."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
+    cfg = AgentConfig(algo=algo)
+    if name == "sb3":
+        cfg = dataclasses.replace(cfg, actor_lr=1e-3, critic_lr=1e-3, target_noise=0.2,
+                                  target_noise_clip=0.5, learning_starts=100)
+    validate(cfg)
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------
+# validation
+
+def _allowed(f: dataclasses.Field) -> str:
+    m = f.metadata
+    if m.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in m["choices"])
+    lo, hi = m.get("lo"), m.get("hi")
+    if lo is not None or hi is not None:
+        return f"in [{lo}, {hi}]"
+    return f"a {f.type}"
+
+
+def _check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
+    """Type-check and range-check one value; returns it normalised (e.g. list -> tuple)."""
+    name = f"{section}.{f.name}"
+    m = f.metadata
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"{name} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ValueError(f"{name} must be a non-empty list of integers {_allowed(f)}")
+        lo, hi = m.get("lo"), m.get("hi")
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{name} = {value!r}: every entry must be an integer "
+                                 f"{_allowed(f)}")
+        return tuple(value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ValueError(f"{name} must be an integer {_allowed(f)}, got {value!r}")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name} must be a number {_allowed(f)}, got {value!r}")
+        value = float(value)
+        if math.isnan(value):
+            raise ValueError(f"{name} must be a number {_allowed(f)}, got nan")
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
+    if m.get("choices") and value not in m["choices"]:
+        raise ValueError(f"{name} = {value!r} is not allowed; must be {_allowed(f)}")
+    lo, hi = m.get("lo"), m.get("hi")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ValueError(f"{name} = {value!r} is out of range; must be {_allowed(f)}")
+    return value
+
+
+def validate(cfg: AgentConfig | RunConfig, section: str | None = None) -> None:
+    """Raise ValueError naming the first field whose value is of the wrong type or range."""
+    section = section or ("agent" if isinstance(cfg, AgentConfig) else "run")
+    for f in dataclasses.fields(cfg):
+        setattr(cfg, f.name, _check_value(section, f, getattr(cfg, f.name)))
+    if isinstance(cfg, AgentConfig) and cfg.target_noise_clip < 0:
+        raise ValueError("agent.target_noise_clip must be >= 0")
+
+
+def _apply(section: str, cfg: Any, values: dict[str, Any]) -> Any:
+    if not isinstance(values, dict):
+        raise ValueError(f"[{section}] must be a table")
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    for key, value in values.items():
+        if key not in fields:
+            raise ValueError(f"{section}.{key}: unknown key; allowed keys: "
+                             + ", ".join(sorted(fields)))
+        setattr(cfg, key, _check_value(section, fields[key], value))
+    return cfg
+
+
+def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConfig:
+    """Build and validate a TrainConfig from a TOML-shaped dict (see module docstring)."""
+    allowed = {"preset", "agent", "run", "env_kwargs"}
+    for key in data:
+        if key not in allowed:
+            raise ValueError(f"{key}: unknown top-level key; allowed: {', '.join(sorted(allowed))}")
+    agent_values = dict(data.get("agent", {}))
+    algo = algo or agent_values.get("algo", "sd3")
+    if algo not in ALGOS:
+        raise ValueError(f"agent.algo = {algo!r} is not allowed; must be one of {ALGOS}")
+    agent = preset(data.get("preset", "paper"), algo)
+    _apply("agent", agent, agent_values)
+    agent.algo = algo
+    run = _apply("run", RunConfig(), data.get("run", {}))
+    env_kwargs = data.get("env_kwargs", {})
+    if not isinstance(env_kwargs, dict):
+        raise ValueError("[env_kwargs] must be a table")
+    cfg = TrainConfig(agent=agent, run=run, env_kwargs=dict(env_kwargs))
+    validate(cfg.agent)
+    validate(cfg.run)
+    return cfg
+
+
+def load_config(path: str | Path, algo: str | None = None) -> TrainConfig:
+    """Read a TOML config file; ``algo`` (from the command line) overrides ``agent.algo``."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from exc
+    return config_from_dict(data, algo)
+
+
+def field_docs(cls: type) -> list[tuple[str, Any, str, str]]:
+    """(name, default, allowed, reason) for every field: the table in docs/agents.md."""
+    rows = []
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        rows.append((f.name, default, _allowed(f), f.metadata.get("reason", "")))
+    return rows

@@ -1,0 +1,332 @@
+"""One off-policy actor-critic core and the three algorithms built on it.
+
+* :class:`OffPolicyAgent` owns what all three share: actors, critics, their target copies,
+  Adam optimisers, acting (with Gaussian exploration), Polyak averaging, and the flat
+  tensor state used for checkpoints and policy files.
+* :class:`TD3Agent` is TD3 as Stable-Baselines3 teaches it; DDPG is the same class with the
+  tricks switched off (one critic, no target smoothing, policy delay 1).
+* :class:`SD3Agent` is Softmax Deep Double Deterministic Policy Gradients (Pan et al. 2020):
+  two actor-critic pairs, softmax-weighted bootstrap over K noisy target actions.
+
+All actions live in [-1, 1]; the training loop rescales to the environment's bounds.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from rocketland.agents.config import AgentConfig
+from rocketland.agents.networks import Actor, Critic, min_critic_on_samples, resolve_target_dtype
+from rocketland.agents.softmax import gaussian_log_density, softmax_operator
+
+
+def _adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
+    # the fused kernel does the whole step in one pass per tensor: fewer tiny ops per update
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # pragma: no cover - builds without fused Adam
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+@torch.no_grad()
+def polyak_update(target: torch.nn.Module, online: torch.nn.Module, tau: float) -> None:
+    """target <- (1 - tau) target + tau online, in one foreach call."""
+    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+
+
+class OffPolicyAgent:
+    """Shared core. Subclasses set ``self.actors``/``self.critics`` and implement ``update``."""
+
+    algo: str
+
+    def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
+                 device: str | torch.device = "cpu", seed: int = 0):
+        self.obs_dim, self.act_dim, self.cfg = int(obs_dim), int(act_dim), config
+        self.device = torch.device(device)
+        # network initialisation and target noise draw from explicit, seeded generators
+        torch.manual_seed(seed)
+        self.noise_gen = torch.Generator(device=self.device)
+        self.noise_gen.manual_seed(seed + 1)
+        self.num_updates = 0
+        self.actors: list[Actor] = []
+        self.critics: list[Critic] = []
+
+    # --- building blocks -------------------------------------------------------------------
+    def _make_actor(self) -> Actor:
+        return Actor(self.obs_dim, self.act_dim, self.cfg.hidden_sizes).to(self.device)
+
+    def _make_critic(self) -> Critic:
+        return Critic(self.obs_dim, self.act_dim, self.cfg.hidden_sizes).to(self.device)
+
+    @staticmethod
+    def _target_of(net: torch.nn.Module) -> torch.nn.Module:
+        target = copy.deepcopy(net)
+        target.requires_grad_(False)
+        return target
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor,
+              params: list[torch.nn.Parameter]) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
+        optimizer.step()
+
+    def _actor_loss(self, actor: Actor, critic: Critic, obs: torch.Tensor) -> torch.Tensor:
+        # the critic is only differentiated through, not trained here: freezing its weights
+        # skips computing their gradients
+        critic.requires_grad_(False)
+        loss = -critic(obs, actor(obs)).mean()
+        critic.requires_grad_(True)
+        return loss
+
+    def batch_to_tensors(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
+
+    # --- acting ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions for a batch of observations (in [-1, 1])."""
+        return self.actors[0](obs)
+
+    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Actions for ``obs`` [N, obs_dim]; with ``rng``, plus clipped Gaussian exploration."""
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        action = self.act_tensor(obs_t).cpu().numpy()
+        if rng is not None and self.cfg.exploration_noise > 0:
+            action = action + rng.normal(0.0, self.cfg.exploration_noise, size=action.shape)
+            action = np.clip(action, -1.0, 1.0)
+        return action.astype(np.float32)
+
+    # --- learning --------------------------------------------------------------------------
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        raise NotImplementedError
+
+    # --- state -----------------------------------------------------------------------------
+    def modules(self) -> dict[str, torch.nn.Module]:
+        raise NotImplementedError
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        raise NotImplementedError
+
+    def policy_modules(self) -> dict[str, torch.nn.Module]:
+        """What a deployed policy needs (SD3: both actors and both critics)."""
+        raise NotImplementedError
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """Every tensor of the learner: weights, targets, optimiser moments, noise RNG."""
+        out: dict[str, torch.Tensor] = {}
+        for name, module in self.modules().items():
+            for key, value in module.state_dict().items():
+                out[f"{name}.{key}"] = value.detach().cpu().contiguous()
+        for name, opt in self.optimizers().items():
+            for idx, state in opt.state_dict()["state"].items():
+                for key, value in state.items():
+                    out[f"optim.{name}.{idx}.{key}"] = torch.as_tensor(value).cpu().contiguous()
+        out["rng.noise_gen"] = self.noise_gen.get_state().cpu()
+        out["counters.num_updates"] = torch.tensor([self.num_updates], dtype=torch.int64)
+        return out
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        try:
+            for name, module in self.modules().items():
+                prefix = f"{name}."
+                module.load_state_dict({k[len(prefix):]: v for k, v in tensors.items()
+                                        if k.startswith(prefix)})
+            for name, opt in self.optimizers().items():
+                prefix = f"optim.{name}."
+                state: dict[int, dict[str, torch.Tensor]] = {}
+                for key, value in tensors.items():
+                    if key.startswith(prefix):
+                        idx, field = key[len(prefix):].split(".", 1)
+                        state.setdefault(int(idx), {})[field] = value.to(self.device)
+                opt.load_state_dict({"state": state,
+                                     "param_groups": opt.state_dict()["param_groups"]})
+            self.noise_gen.set_state(tensors["rng.noise_gen"])
+            self.num_updates = int(tensors["counters.num_updates"][0])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise ValueError(f"checkpoint weights do not match this agent: {exc}") from exc
+
+
+class TD3Agent(OffPolicyAgent):
+    """TD3 (Fujimoto et al. 2018) as in Stable-Baselines3; ``algo='ddpg'`` switches off its
+    three tricks: one critic instead of the clipped pair, no target policy smoothing, and no
+    policy delay."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
+                 device: str | torch.device = "cpu", seed: int = 0):
+        super().__init__(obs_dim, act_dim, config, device, seed)
+        self.algo = config.algo
+        is_ddpg = config.algo == "ddpg"
+        self.n_critics = 1 if is_ddpg else 2
+        self.policy_delay = 1 if is_ddpg else config.policy_delay
+        self.target_noise = 0.0 if is_ddpg else config.target_noise
+        self.target_noise_clip = 0.0 if is_ddpg else config.target_noise_clip
+        self.actor = self._make_actor()
+        self.actor_target = self._target_of(self.actor)
+        self.critics = [self._make_critic() for _ in range(self.n_critics)]
+        self.critic_targets = [self._target_of(c) for c in self.critics]
+        self.actors = [self.actor]
+        # one optimiser over all critics, as SB3 does (their losses are summed)
+        self.critic_params = [p for c in self.critics for p in c.parameters()]
+        self.actor_opt = _adam(self.actor.parameters(), config.actor_lr, self.device)
+        self.critic_opt = _adam(self.critic_params, config.critic_lr, self.device)
+
+    @torch.no_grad()
+    def target_values(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        next_action = self.actor_target(b["next_obs"])
+        if self.target_noise > 0:
+            noise = torch.randn(next_action.shape, generator=self.noise_gen,
+                                device=self.device) * self.target_noise
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_action = (next_action + noise).clamp(-1.0, 1.0)
+        next_q = self.critic_targets[0](b["next_obs"], next_action)
+        for target in self.critic_targets[1:]:
+            next_q = torch.minimum(next_q, target(b["next_obs"], next_action))
+        return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        b = self.batch_to_tensors(batch)
+        self.num_updates += 1
+        target = self.target_values(b)
+        current = [critic(b["obs"], b["actions"]) for critic in self.critics]
+        losses = [F.mse_loss(q, target) for q in current]
+        self._step(self.critic_opt, sum(losses), self.critic_params)
+        metrics = {"losses/qf1_loss": losses[0].detach(),
+                   "losses/qf1_values": current[0].detach().mean()}
+        if self.n_critics > 1:
+            metrics["losses/qf2_loss"] = losses[1].detach()
+        if self.num_updates % self.policy_delay == 0:
+            actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"])
+            self._step(self.actor_opt, actor_loss, list(self.actor.parameters()))
+            for critic, target_net in zip(self.critics, self.critic_targets, strict=True):
+                polyak_update(target_net, critic, self.cfg.tau)
+            polyak_update(self.actor_target, self.actor, self.cfg.tau)
+            metrics["losses/actor_loss"] = actor_loss.detach()
+        return metrics
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        mods: dict[str, torch.nn.Module] = {"actor": self.actor, "actor_target": self.actor_target}
+        for i, (c, t) in enumerate(zip(self.critics, self.critic_targets, strict=True), 1):
+            mods[f"critic{i}"], mods[f"critic{i}_target"] = c, t
+        return mods
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor": self.actor_opt, "critic": self.critic_opt}
+
+    def policy_modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor}
+
+
+class SD3Agent(OffPolicyAgent):
+    """SD3 (Pan, Cai, Huang 2020), Algorithm 1, with both pairs updated every step."""
+
+    algo = "sd3"
+
+    def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
+                 device: str | torch.device = "cpu", seed: int = 0):
+        super().__init__(obs_dim, act_dim, config, device, seed)
+        if config.importance_sampling and config.target_noise <= 0:
+            raise ValueError("agent.importance_sampling needs agent.target_noise > 0")
+        self.actors = [self._make_actor() for _ in range(2)]
+        self.critics = [self._make_critic() for _ in range(2)]
+        self.actor_targets = [self._target_of(a) for a in self.actors]
+        self.critic_targets = [self._target_of(c) for c in self.critics]
+        self.actor_opts = [_adam(a.parameters(), config.actor_lr, self.device)
+                           for a in self.actors]
+        self.critic_opts = [_adam(c.parameters(), config.critic_lr, self.device)
+                            for c in self.critics]
+        self.target_dtype = resolve_target_dtype(config.target_precision, self.device)
+
+    @torch.no_grad()
+    def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        """Each actor proposes; keep the proposal its own critic values higher (SD3 code)."""
+        return sd3_select_action(self.actors, self.critics, obs)
+
+    @torch.no_grad()
+    def target_values(self, b: dict[str, torch.Tensor], pairs: tuple[int, ...],
+                      dtype: torch.dtype | None = None) -> torch.Tensor:
+        """y_i = r + gamma (1 - d) softmax_beta(min_j Q'_j(s', a'_i + eps)) for pair i in
+        ``pairs``: [len(pairs), B]."""
+        cfg = self.cfg
+        dtype = dtype or self.target_dtype
+        next_obs = b["next_obs"]
+        batch_size = next_obs.shape[0]
+        next_actions = torch.stack([self.actor_targets[i](next_obs) for i in pairs])  # [P,B,A]
+        noise = torch.randn((len(pairs), batch_size, cfg.num_noise_samples, self.act_dim),
+                            generator=self.noise_gen, device=self.device) * cfg.target_noise
+        log_density = (gaussian_log_density(noise, cfg.target_noise)
+                       if cfg.importance_sampling else None)  # of the *unclipped* noise
+        noise = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+        sampled = (next_actions.unsqueeze(2) + noise).clamp(-1.0, 1.0)  # [P, B, K, A]
+        next_q = min_critic_on_samples(self.critic_targets, next_obs, sampled, dtype)
+        soft_value = softmax_operator(next_q, cfg.beta, log_density)  # [P, B]
+        return b["rewards"] + cfg.gamma * (1.0 - b["terminated"]) * soft_value
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        b = self.batch_to_tensors(batch)
+        self.num_updates += 1
+        batched = self.cfg.batched_pair_targets
+        targets = self.target_values(b, (0, 1)) if batched else None
+        metrics: dict[str, torch.Tensor] = {}
+        for i in range(2):
+            y = targets[i] if batched else self.target_values(b, (i,))[0]
+            critic, actor = self.critics[i], self.actors[i]
+            q = critic(b["obs"], b["actions"])
+            critic_loss = F.mse_loss(q, y)
+            self._step(self.critic_opts[i], critic_loss, list(critic.parameters()))
+            actor_loss = self._actor_loss(actor, critic, b["obs"])
+            self._step(self.actor_opts[i], actor_loss, list(actor.parameters()))
+            polyak_update(self.critic_targets[i], critic, self.cfg.tau)
+            polyak_update(self.actor_targets[i], actor, self.cfg.tau)
+            metrics[f"losses/qf{i + 1}_loss"] = critic_loss.detach()
+            metrics[f"losses/qf{i + 1}_values"] = q.detach().mean()
+            metrics["losses/actor_loss" if i == 0 else "losses/actor2_loss"] = actor_loss.detach()
+        return metrics
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        mods: dict[str, torch.nn.Module] = {}
+        for i in range(2):
+            mods[f"actor{i + 1}"] = self.actors[i]
+            mods[f"actor{i + 1}_target"] = self.actor_targets[i]
+            mods[f"critic{i + 1}"] = self.critics[i]
+            mods[f"critic{i + 1}_target"] = self.critic_targets[i]
+        return mods
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        opts: dict[str, torch.optim.Optimizer] = {}
+        for i in range(2):
+            opts[f"actor{i + 1}"], opts[f"critic{i + 1}"] = self.actor_opts[i], self.critic_opts[i]
+        return opts
+
+    def policy_modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor1": self.actors[0], "actor2": self.actors[1],
+                "critic1": self.critics[0], "critic2": self.critics[1]}
+
+
+@torch.no_grad()
+def sd3_select_action(actors, critics, obs: torch.Tensor) -> torch.Tensor:
+    """SD3's acting rule: a_i = actor_i(s); take a_1 where Q_1(s, a_1) >= Q_2(s, a_2)."""
+    a1, a2 = actors[0](obs), actors[1](obs)
+    q1, q2 = critics[0](obs, a1), critics[1](obs, a2)
+    return torch.where((q1 >= q2).unsqueeze(-1), a1, a2)
+
+
+def make_agent(obs_dim: int, act_dim: int, config: AgentConfig,
+               device: str | torch.device = "cpu", seed: int = 0) -> OffPolicyAgent:
+    """DDPG and TD3 share :class:`TD3Agent`; SD3 is :class:`SD3Agent`."""
+    if config.algo in ("ddpg", "td3"):
+        return TD3Agent(obs_dim, act_dim, config, device, seed)
+    if config.algo == "sd3":
+        return SD3Agent(obs_dim, act_dim, config, device, seed)
+    raise ValueError(f"agent.algo = {config.algo!r}; must be one of ddpg, td3, sd3")
+
+
+def describe(agent: OffPolicyAgent) -> dict[str, Any]:
+    return {"algo": agent.algo, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
+            "hidden_sizes": list(agent.cfg.hidden_sizes)}

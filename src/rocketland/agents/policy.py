@@ -1,0 +1,157 @@
+"""Deployable policy files: ``policy.safetensors`` (weights) + ``policy.json`` (description).
+
+``policy.json`` holds the algorithm, observation/action dimensions, network widths, the
+action bounds, the environment id and keyword arguments, so a policy can be rebuilt and run
+without the training code's state. Loading never unpickles anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from rocketland.agents.core import OffPolicyAgent, sd3_select_action
+from rocketland.agents.networks import Actor, Critic
+
+POLICY_FORMAT = "rocketland-policy/1"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same directory, then os.replace: never half a file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_save_safetensors(tensors: dict[str, torch.Tensor], path: Path,
+                            metadata: dict[str, str] | None = None) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file({k: v.contiguous() for k, v in tensors.items()}, tmp, metadata=metadata)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_safetensors(path: Path) -> dict[str, torch.Tensor]:
+    """safetensors.load_file with a clear ValueError for truncated or corrupted files."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError, RuntimeError, ValueError) as exc:
+        raise ValueError(f"{path} is not a readable safetensors file "
+                         f"(truncated or corrupted?): {exc}") from exc
+
+
+def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
+                env_kwargs: dict[str, Any], action_low: np.ndarray,
+                action_high: np.ndarray) -> Path:
+    """Write ``run_dir/policy.safetensors`` and ``run_dir/policy.json``; returns the json path."""
+    run_dir = Path(run_dir)
+    tensors = {f"{name}.{k}": v.detach().cpu()
+               for name, module in agent.policy_modules().items()
+               for k, v in module.state_dict().items()}
+    atomic_save_safetensors(tensors, run_dir / "policy.safetensors")
+    meta = {
+        "format": POLICY_FORMAT,
+        "algo": agent.algo,
+        "obs_dim": agent.obs_dim,
+        "act_dim": agent.act_dim,
+        "hidden_sizes": list(agent.cfg.hidden_sizes),
+        "action_low": np.asarray(action_low, dtype=float).tolist(),
+        "action_high": np.asarray(action_high, dtype=float).tolist(),
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "weights": "policy.safetensors",
+        "selection_rule": ("actor of the pair whose own critic values its action higher"
+                           if agent.algo == "sd3" else "single actor"),
+    }
+    path = run_dir / "policy.json"
+    atomic_write_bytes(path, (json.dumps(meta, indent=2) + "\n").encode())
+    return path
+
+
+class LoadedPolicy:
+    """Deterministic callable ``policy(obs[N, obs_dim]) -> actions[N, act_dim]`` in env units."""
+
+    def __init__(self, meta: dict[str, Any], tensors: dict[str, torch.Tensor]):
+        self.meta = meta
+        self.algo = meta["algo"]
+        self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
+        hidden = [int(h) for h in meta["hidden_sizes"]]
+        names = (("actor1", "actor2", "critic1", "critic2") if self.algo == "sd3"
+                 else ("actor",))
+        self.nets: dict[str, torch.nn.Module] = {}
+        for name in names:
+            cls = Actor if name.startswith("actor") else Critic
+            net = cls(self.obs_dim, self.act_dim, hidden)
+            prefix = f"{name}."
+            net.load_state_dict({k[len(prefix):]: v for k, v in tensors.items()
+                                 if k.startswith(prefix)})
+            net.eval().requires_grad_(False)
+            self.nets[name] = net
+        self.low = np.asarray(meta["action_low"], dtype=np.float32)
+        self.high = np.asarray(meta["action_high"], dtype=np.float32)
+        self.env_id, self.env_kwargs = meta.get("env_id"), meta.get("env_kwargs", {})
+
+    @torch.no_grad()
+    def normalized(self, obs: np.ndarray) -> np.ndarray:
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim))
+        if self.algo == "sd3":
+            action = sd3_select_action([self.nets["actor1"], self.nets["actor2"]],
+                                       [self.nets["critic1"], self.nets["critic2"]], obs_t)
+        else:
+            action = self.nets["actor"](obs_t)
+        return action.numpy()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        a = self.normalized(obs)
+        return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    """Load ``policy.json`` (or the run directory holding it) into a deterministic callable."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "policy.json"
+    if path.suffix == ".safetensors":
+        path = path.with_suffix(".json")
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        meta = json.loads(path.read_text())
+        if meta.get("format") != POLICY_FORMAT:
+            raise ValueError(f"format is {meta.get('format')!r}, expected {POLICY_FORMAT!r}")
+        tensors = load_safetensors(path.parent / meta["weights"])
+        return LoadedPolicy(meta, tensors)
+    except (json.JSONDecodeError, KeyError, TypeError, RuntimeError) as exc:
+        raise ValueError(f"{path}: not a valid rocketland policy: {exc}") from exc
+
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]

@@ -1,0 +1,502 @@
+"""The training loop: collect with a vector env, learn off-policy, log, evaluate, checkpoint.
+
+Read top to bottom like a CleanRL script, but resumable:
+
+* Every random number comes from the run seed: a NumPy generator (warm-up actions,
+  exploration noise, replay sampling), the agent's torch generator (target noise) and seeded
+  environment resets.
+* Checkpoints are *segment boundaries*. At every checkpoint the run saves its state and then
+  starts all environments afresh with a seed derived from (run seed, segment index); the
+  episodes then running are cut (a truncation: their stored transitions bootstrap as any
+  time-limit cut would, and they are not logged as finished episodes). An uninterrupted run
+  does exactly the same, so resuming from a checkpoint reproduces the uninterrupted run
+  bit-for-bit without having to serialise the simulator's internal state.
+* Checkpoint files are each written to a temporary file in the same directory and moved
+  into place with os.replace; ``checkpoints/latest.json`` (also replaced atomically) names the
+  complete checkpoint, and holds SHA-256 digests so a truncated or corrupted file is reported
+  as a ValueError, never loaded. Nothing is pickled.
+
+Layout of a run directory::
+
+    DIR/config.json                      the resolved configuration
+    DIR/metrics.csv                      global_step,tag,value (CleanRL tag names)
+    DIR/tb/                              TensorBoard events, same tags
+    DIR/checkpoints/latest.json          pointer + digests of the newest complete checkpoint
+    DIR/checkpoints/step_<N>/agent.safetensors   weights, targets, Adam moments, RNG tensors
+    DIR/checkpoints/step_<N>/replay.npz          replay buffer (plain arrays, no pickle)
+    DIR/checkpoints/step_<N>/state.json          counters, RNG states, logger offsets, config
+    DIR/policy.safetensors + DIR/policy.json     the final deployable policy
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import json
+import os
+import random
+import shutil
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from rocketland.agents.buffer import ReplayBuffer
+from rocketland.agents.config import TrainConfig, config_from_dict
+from rocketland.agents.core import OffPolicyAgent, make_agent
+from rocketland.agents.policy import (
+    atomic_save_safetensors,
+    atomic_write_bytes,
+    load_safetensors,
+    save_policy,
+)
+
+CHECKPOINT_FORMAT = "rocketland-checkpoint/1"
+SUCCESS_WINDOW = 100  # episodes in the rolling success rate
+
+
+# ---------------------------------------------------------------------------------------
+# environments, devices, determinism
+
+def make_vector_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any]) -> gym.vector.VectorEnv:
+    """rocketland ids through rocketland.envs (imported lazily); any other gymnasium id as a
+    synchronous vector env with SAME_STEP autoreset (the semantics the replay buffer expects)."""
+    if env_id.startswith("rocketland/"):
+        from rocketland.envs import make_vector_env as make_rocket_vector_env
+
+        return make_rocket_vector_env(num_envs, **env_kwargs)
+    try:
+        return gym.make_vec(env_id, num_envs, vectorization_mode="sync",
+                            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+                            **env_kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"cannot make environment {env_id!r}: {exc}") from exc
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("run.device = 'cuda' but no CUDA GPU is available")
+    return torch.device(name)
+
+
+def configure_torch(cfg: TrainConfig, device: torch.device) -> None:
+    threads = cfg.run.num_threads or len(os.sched_getaffinity(0))
+    torch.set_num_threads(threads)
+    if cfg.run.deterministic_torch:
+        if device.type == "cuda":
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def segment_seed(seed: int, segment: int) -> int:
+    """Reset seed of the environments for checkpoint segment ``segment``."""
+    return int(np.random.SeedSequence([seed, segment]).generate_state(1)[0] % (2**31 - 1))
+
+
+def episode_success(infos: dict[str, Any], i: int) -> bool | None:
+    """``info["success"][i]`` where the env reports it (rocketland), else None."""
+    for source in (infos, infos.get("final_info") or {}):
+        if "success" in source:
+            mask = source.get("_success")
+            if mask is None or bool(mask[i]):
+                return bool(source["success"][i])
+    return None
+
+
+class ActionScaler:
+    """Agents act in [-1, 1]^d; environments may use any finite Box."""
+
+    def __init__(self, space: gym.spaces.Box):
+        if not isinstance(space, gym.spaces.Box) or not np.all(np.isfinite(space.low)) \
+                or not np.all(np.isfinite(space.high)):
+            raise ValueError(f"need a bounded continuous (Box) action space, got {space}")
+        self.low = space.low.astype(np.float32)
+        self.high = space.high.astype(np.float32)
+
+    def to_env(self, action: np.ndarray) -> np.ndarray:
+        return (self.low + (action + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------
+# evaluation
+
+def evaluate(agent: OffPolicyAgent, env: gym.vector.VectorEnv, scaler: ActionScaler,
+             seed: int) -> dict[str, float]:
+    """One deterministic episode per sub-env, sub-env i reset with ``seed + i``."""
+    n = env.num_envs
+    obs, _ = env.reset(seed=seed)
+    returns = np.zeros(n)
+    lengths = np.zeros(n, dtype=np.int64)
+    done = np.zeros(n, dtype=bool)
+    successes: list[bool] = []
+    while not done.all():
+        action = agent.act(obs)
+        obs, reward, terminated, truncated, infos = env.step(scaler.to_env(action))
+        running = ~done
+        returns[running] += reward[running]
+        lengths[running] += 1
+        for i in np.flatnonzero(running & (terminated | truncated)):
+            done[i] = True
+            success = episode_success(infos, i)
+            if success is not None:
+                successes.append(success)
+    out = {"eval/episodic_return": float(returns.mean()),
+           "eval/episodic_return_std": float(returns.std()),
+           "eval/episodic_length": float(lengths.mean())}
+    if successes:
+        out["eval/success_rate"] = float(np.mean(successes))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# logging
+
+class MetricsLog:
+    """CSV (global_step,tag,value) plus TensorBoard with the same tags. ``offset`` is the CSV
+    size at a checkpoint: resuming truncates rows logged after it, and TensorBoard's
+    ``purge_step`` drops its events after it, so a resumed curve has no duplicates."""
+
+    def __init__(self, run_dir: Path, resume_offset: int | None, resume_step: int,
+                 tensorboard: bool = True):
+        self.csv_path = run_dir / "metrics.csv"
+        if resume_offset is None:
+            self.fh = self.csv_path.open("w", encoding="utf-8", newline="")
+            self.fh.write("global_step,tag,value\n")
+        else:
+            self.fh = self.csv_path.open("r+", encoding="utf-8", newline="")
+            self.fh.truncate(resume_offset)
+            self.fh.seek(resume_offset)
+        self.writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run_dir / "tb"),
+                                        purge_step=resume_step + 1 if resume_offset else None)
+
+    def log(self, step: int, tag: str, value: float) -> None:
+        self.fh.write(f"{step},{tag},{value!r}\n")
+        if self.writer is not None:
+            self.writer.add_scalar(tag, value, step)
+
+    def offset(self) -> int:
+        self.fh.flush()
+        return self.fh.tell()
+
+    def close(self) -> None:
+        self.fh.close()
+        if self.writer is not None:
+            self.writer.close()
+
+
+# ---------------------------------------------------------------------------------------
+# checkpoints
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _atomic_save_npz(arrays: dict[str, np.ndarray], path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"{path} is not a readable replay buffer (truncated or corrupted?): "
+                         f"{exc}") from exc
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not valid JSON (truncated or corrupted?): {exc}") from exc
+
+
+@dataclass
+class Checkpoint:
+    state: dict[str, Any]
+    tensors: dict[str, torch.Tensor]
+    replay: dict[str, np.ndarray]
+
+
+def load_checkpoint(run_dir: str | Path) -> Checkpoint:
+    """Read and verify the newest complete checkpoint of ``run_dir``."""
+    ckpt_root = Path(run_dir) / "checkpoints"
+    pointer = _read_json(ckpt_root / "latest.json")
+    try:
+        if pointer.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"format {pointer.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
+        ckpt_dir = ckpt_root / pointer["directory"]
+        files = pointer["files"]
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{ckpt_root / 'latest.json'} is not a valid checkpoint pointer: "
+                         f"{exc}") from exc
+    for name, digest in files.items():
+        path = ckpt_dir / name
+        if not path.exists():
+            raise ValueError(f"checkpoint file {path} is missing")
+        if _sha256(path) != digest:
+            raise ValueError(f"checkpoint file {path} is corrupted or truncated "
+                             "(SHA-256 does not match latest.json)")
+    state = _read_json(ckpt_dir / "state.json")
+    tensors = load_safetensors(ckpt_dir / "agent.safetensors")
+    replay = _load_npz(ckpt_dir / "replay.npz")
+    return Checkpoint(state, tensors, replay)
+
+
+# ---------------------------------------------------------------------------------------
+# the trainer
+
+class Trainer:
+    """``Trainer(cfg, run_dir).train()``; ``Trainer.resume(run_dir).train()`` continues."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, progress: bool = True,
+                 tensorboard: bool = True, _checkpoint: Checkpoint | None = None):
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.progress, self.tensorboard = progress, tensorboard
+        run, agent_cfg = cfg.run, cfg.agent
+        if _checkpoint is None and (self.run_dir / "checkpoints" / "latest.json").exists():
+            raise ValueError(f"{self.run_dir} already holds a run; pass --resume to continue "
+                             "it or choose another --run-dir")
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.device = resolve_device(run.device)
+        configure_torch(cfg, self.device)
+
+        # seeding: python and torch global RNGs (network init), numpy for everything else
+        random.seed(run.seed)
+        torch.manual_seed(run.seed)
+        self.rng = np.random.default_rng(run.seed)
+
+        self.envs = make_vector_env(run.env_id, run.num_envs, cfg.env_kwargs)
+        self.eval_envs = make_vector_env(run.env_id, run.eval_episodes, cfg.env_kwargs)
+        obs_space, act_space = self.envs.single_observation_space, self.envs.single_action_space
+        if len(obs_space.shape) != 1:
+            raise ValueError(f"need a flat observation vector, got shape {obs_space.shape}")
+        self.scaler = ActionScaler(act_space)
+        self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+
+        self.agent = make_agent(self.obs_dim, self.act_dim, agent_cfg, self.device, run.seed)
+        # full capacity even for short runs (pages never written are never allocated), so a
+        # run extended on resume keeps exactly the buffer an uninterrupted run would have
+        self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, agent_cfg.buffer_size)
+        self.global_step = 0
+        self.segment = 0
+        self.episodes = 0
+        self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
+        self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
+        self.last_eval: dict[str, float] = {}
+        csv_offset = None
+        if _checkpoint is not None:
+            csv_offset = self._restore(_checkpoint)
+        self.log = MetricsLog(self.run_dir, csv_offset, self.global_step, tensorboard)
+        if _checkpoint is None:
+            atomic_write_bytes(self.run_dir / "config.json",
+                               (json.dumps(cfg.to_dict(), indent=2) + "\n").encode())
+
+    # --- resume ----------------------------------------------------------------------------
+    @classmethod
+    def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
+               progress: bool = True, tensorboard: bool = True) -> Trainer:
+        checkpoint = load_checkpoint(run_dir)
+        try:
+            cfg = config_from_dict(checkpoint.state["config"])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"checkpoint state lacks a valid config: {exc}") from exc
+        if total_steps is not None:
+            cfg.run.total_steps = total_steps
+        return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard,
+                   _checkpoint=checkpoint)
+
+    def _restore(self, ckpt: Checkpoint) -> int:
+        s = ckpt.state
+        try:
+            self.agent.load_state_tensors(ckpt.tensors)
+            self.buffer.load_state_arrays(ckpt.replay)
+            self.global_step = int(s["global_step"])
+            self.segment = int(s["next_segment"])
+            self.episodes = int(s["episodes"])
+            self.recent_success.extend(float(x) for x in s["recent_success"])
+            self.recent_return.extend(float(x) for x in s["recent_return"])
+            self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
+            self.rng.bit_generator.state = s["rng"]["numpy"]
+            version, internal, gauss = s["rng"]["python"]
+            random.setstate((version, tuple(internal), gauss))
+            torch.set_rng_state(ckpt.tensors["rng.torch_global"])
+            return int(s["csv_offset"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ValueError(f"checkpoint state is incomplete or invalid: {exc}") from exc
+
+    # --- checkpoint ------------------------------------------------------------------------
+    def save_checkpoint(self) -> Path:
+        ckpt_root = self.run_dir / "checkpoints"
+        ckpt_dir = ckpt_root / f"step_{self.global_step:012d}"
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        tensors = self.agent.state_tensors()
+        tensors["rng.torch_global"] = torch.get_rng_state()
+        atomic_save_safetensors(tensors, ckpt_dir / "agent.safetensors")
+        _atomic_save_npz(self.buffer.state_arrays(), ckpt_dir / "replay.npz")
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "global_step": self.global_step,
+            "next_segment": self.segment + 1,  # a resumed run starts the next segment
+            "episodes": self.episodes,
+            "num_updates": self.agent.num_updates,
+            "recent_success": list(self.recent_success),
+            "recent_return": list(self.recent_return),
+            "last_eval": self.last_eval,
+            "csv_offset": self.log.offset(),
+            "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
+            "rng": {"numpy": self.rng.bit_generator.state,
+                    "python": list(random.getstate()),
+                    "torch_global": "agent.safetensors:rng.torch_global",
+                    "torch_target_noise": "agent.safetensors:rng.noise_gen"},
+            "config": self.cfg.to_dict(),
+        }
+        atomic_write_bytes(ckpt_dir / "state.json", (json.dumps(state, indent=1) + "\n").encode())
+        files = {name: _sha256(ckpt_dir / name)
+                 for name in ("agent.safetensors", "replay.npz", "state.json")}
+        pointer = {"format": CHECKPOINT_FORMAT, "directory": ckpt_dir.name,
+                   "global_step": self.global_step, "files": files}
+        atomic_write_bytes(ckpt_root / "latest.json", (json.dumps(pointer, indent=1) + "\n").encode())
+        for old in ckpt_root.glob("step_*"):  # keep only the newest complete checkpoint
+            if old.is_dir() and old.name != ckpt_dir.name:
+                shutil.rmtree(old, ignore_errors=True)
+        return ckpt_dir
+
+    # --- the loop --------------------------------------------------------------------------
+    def _start_segment(self) -> np.ndarray:
+        obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
+        self.ep_return = np.zeros(self.cfg.run.num_envs)
+        self.ep_length = np.zeros(self.cfg.run.num_envs, dtype=np.int64)
+        return obs
+
+    def _run_eval(self) -> None:
+        self.last_eval = evaluate(self.agent, self.eval_envs, self.scaler, self.cfg.run.eval_seed)
+        for tag, value in self.last_eval.items():
+            self.log.log(self.global_step, tag, value)
+
+    def train(self, *, _stop_after: int | None = None) -> dict[str, Any]:
+        """Run to ``run.total_steps`` env steps. ``_stop_after`` (tests) simulates a crash:
+        it returns after that many env steps without writing a final checkpoint."""
+        run, agent_cfg = self.cfg.run, self.cfg.agent
+        n = run.num_envs
+        obs = self._start_segment()
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=run.total_steps, initial=self.global_step, unit="step",
+                       dynamic_ncols=True, smoothing=0.05)
+        start_time, start_step = time.perf_counter(), self.global_step
+        metrics: dict[str, torch.Tensor] = {}
+        while self.global_step < run.total_steps:
+            # 1. act: uniform warm-up, then the policy plus Gaussian exploration
+            if self.global_step < agent_cfg.learning_starts:
+                action = self.rng.uniform(-1.0, 1.0, (n, self.act_dim)).astype(np.float32)
+            else:
+                action = self.agent.act(obs, self.rng)
+            next_obs, reward, terminated, truncated, infos = self.envs.step(
+                self.scaler.to_env(action))
+            # 2. store (the buffer handles final_obs and terminated-vs-truncated)
+            self.buffer.add_vector_step(obs, action, reward, next_obs, terminated, truncated,
+                                        infos)
+            obs = next_obs
+            self.global_step += n
+            # 3. episode statistics
+            self.ep_return += reward
+            self.ep_length += 1
+            for i in np.flatnonzero(terminated | truncated):
+                self.episodes += 1
+                self.recent_return.append(float(self.ep_return[i]))
+                self.log.log(self.global_step, "charts/episodic_return", float(self.ep_return[i]))
+                self.log.log(self.global_step, "charts/episodic_length", int(self.ep_length[i]))
+                success = episode_success(infos, i)
+                if success is not None:
+                    self.recent_success.append(float(success))
+                    self.log.log(self.global_step, "charts/success_rate",
+                                 float(np.mean(self.recent_success)))
+                self.ep_return[i], self.ep_length[i] = 0.0, 0
+            # 4. learn
+            if self.global_step >= agent_cfg.learning_starts:
+                for _ in range(agent_cfg.updates_per_step * n):
+                    metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng))
+            # 5. log, evaluate, checkpoint
+            if self.global_step % run.log_every < n and metrics:
+                for tag, value in metrics.items():
+                    self.log.log(self.global_step, tag, float(value))
+                sps = (self.global_step - start_step) / max(time.perf_counter() - start_time, 1e-9)
+                self.log.log(self.global_step, "charts/SPS", sps)
+            if run.eval_every and self.global_step % run.eval_every < n:
+                self._run_eval()
+            if bar is not None:
+                bar.update(n)
+                if self.global_step % max(run.log_every // 10, n) < n:
+                    bar.set_postfix(self._postfix(start_step, start_time), refresh=False)
+            if _stop_after is not None and self.global_step >= _stop_after:
+                if bar is not None:
+                    bar.close()
+                self.log.close()
+                return {"global_step": self.global_step, "stopped": True}
+            if run.checkpoint_every and self.global_step % run.checkpoint_every < n \
+                    and self.global_step < run.total_steps:
+                self.save_checkpoint()
+                self.segment += 1
+                obs = self._start_segment()
+        if bar is not None:
+            bar.close()
+        if not run.eval_every or self.global_step % run.eval_every >= n:
+            self._run_eval()  # always end with an evaluation of the final policy
+        self.save_checkpoint()
+        save_policy(self.agent, self.run_dir, env_id=run.env_id, env_kwargs=self.cfg.env_kwargs,
+                    action_low=self.scaler.low, action_high=self.scaler.high)
+        self.log.close()
+        self.envs.close()
+        self.eval_envs.close()
+        return {"global_step": self.global_step, "episodes": self.episodes,
+                "eval": dict(self.last_eval), "policy": str(self.run_dir / "policy.json")}
+
+    def _postfix(self, start_step: int, start_time: float) -> dict[str, str]:
+        sps = (self.global_step - start_step) / max(time.perf_counter() - start_time, 1e-9)
+        post = {"ep": str(self.episodes), "sps": f"{sps:.0f}"}
+        if self.recent_return:
+            post["return"] = f"{np.mean(self.recent_return):.1f}"
+        if self.recent_success:
+            post["success"] = f"{100 * np.mean(self.recent_success):.0f}%"
+        if "eval/episodic_return" in self.last_eval:
+            post["eval"] = f"{self.last_eval['eval/episodic_return']:.1f}"
+        return post
+
+
+def train(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any) -> dict[str, Any]:
+    """Convenience: a fresh run to completion."""
+    return Trainer(cfg, run_dir, **kwargs).train()
+
+
+__all__ = ["Trainer", "evaluate", "load_checkpoint", "make_vector_env", "train"]
