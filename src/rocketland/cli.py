@@ -12,7 +12,6 @@ import sys
 
 # module path for each sub-command, imported lazily so `rocketland --help` stays fast
 COMMAND_MODULES = (
-    "rocketland.commands.simulate",
     "rocketland.commands.train",
     "rocketland.commands.evaluate",
 )

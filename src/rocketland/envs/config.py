@@ -268,6 +268,12 @@ class LandingConfig:
                 raise ValueError(f"invalid {group} value: {exc}") from exc
         return dataclasses.replace(base, **top)
 
+    def build_model(self):
+        """The :class:`~rocketland.physics.RocketModel` this task flies."""
+        from rocketland.physics import RocketModel
+
+        return RocketModel(vehicle=self.vehicle, forces=self.forces, aero=self.aero, site=self.site)
+
     def to_dict(self) -> dict:
         """Plain-JSON form (for run records and policy files)."""
         return dataclasses.asdict(self)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from rocketland.envs.config import LandingConfig, gaussian_density
-from rocketland.physics import RocketModel, initial_state
+from rocketland.physics import initial_state
 from rocketland.physics.frames import quat_to_euler, quat_to_matrix
 
 ACTION_DIM = 3
@@ -55,8 +55,7 @@ class LandingTask:
 
     def __init__(self, config: LandingConfig):
         self.config = config
-        self.model = RocketModel(vehicle=config.vehicle, forces=config.forces, aero=config.aero,
-                                 site=config.site)
+        self.model = config.build_model()
         self.obs_dim = EXTENDED_OBS_DIM if config.observation == "extended" else PAPER_OBS_DIM
         self.obs_bound = OBS_BOUND if config.observation == "extended" else 1.0
         self._lows, self._highs = config.initial.lows_highs()

@@ -1,0 +1,199 @@
+"""The paper's figures from an evaluation (Figs. 4-8) and from training logs (Fig. 3)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+# state columns of the evaluation trajectories (see evaluation._flat_state)
+POS, VEL, EULER, RATES, MASS = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), 12
+
+
+def _figure(*args, **kwargs):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(*args, **kwargs)
+
+
+def _save(fig, path: Path) -> Path:
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from rocketland.io import atomic_write_bytes
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path
+
+
+def plot_trajectories(result, path: Path) -> Path:
+    """Fig. 4: 3-D trajectories per controller, with a close-up of the last 100 m."""
+    names = list(result.controllers)
+    fig = __import__("matplotlib.pyplot", fromlist=["figure"]).figure(figsize=(4.2 * len(names), 8))
+    for col, name in enumerate(names):
+        for row, close_up in enumerate((False, True)):
+            ax = fig.add_subplot(2, len(names), row * len(names) + col + 1, projection="3d")
+            for traj, rec in zip(result.trajectories[name], result.controllers[name]["episodes"], strict=True):
+                s = traj["state"]
+                if close_up:
+                    s = s[s[:, 1] <= 100.0]
+                    if len(s) == 0:
+                        continue
+                color = "tab:blue" if rec["success"] else "tab:red"
+                ax.plot(s[:, 0], s[:, 2], s[:, 1], lw=0.6, color=color, alpha=0.7)
+            zone = 10.0
+            ax.plot([-zone, zone, zone, -zone, -zone], [-zone, -zone, zone, zone, -zone], [0] * 5, color="k")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("z [m]")
+            ax.set_zlabel("y [m]")
+            if close_up:
+                ax.set_xlim(-30, 30)
+                ax.set_ylim(-30, 30)
+                ax.set_zlim(0, 100)
+            ax.set_title(f"{name}" + (" (last 100 m)" if close_up else ""))
+    fig.suptitle("Landing trajectories (blue: C1 met, red: not)")
+    return _save(fig, path)
+
+
+def plot_landing_points(result, path: Path) -> Path:
+    """Fig. 5: landing points over the +-10 m (C1) and +-5 m zones."""
+    names = list(result.controllers)
+    fig, axes = _figure(1, len(names), figsize=(4.2 * len(names), 4.2), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        recs = result.controllers[name]["episodes"]
+        pts = np.array([r["landing_point"] for r in recs])
+        ok = np.array([r["success"] for r in recs])
+        ax.add_patch(__import__("matplotlib.patches", fromlist=["Rectangle"]).Rectangle(
+            (-10, -10), 20, 20, color="0.85", zorder=0, label="±10 m (C1)"))
+        ax.add_patch(__import__("matplotlib.patches", fromlist=["Rectangle"]).Rectangle(
+            (-5, -5), 10, 10, fill=False, ls="--", color="0.4", zorder=1, label="±5 m"))
+        ax.scatter(pts[ok, 0], pts[ok, 1], s=12, color="tab:blue", label="C1 met", zorder=2)
+        ax.scatter(pts[~ok, 0], pts[~ok, 1], s=12, color="tab:red", label="not met", zorder=2)
+        lim = max(15.0, float(np.nanmax(np.abs(pts))) * 1.1) if len(pts) else 15.0
+        lim = min(lim, 200.0)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("z [m]")
+        ax.set_title(f"{name}: {ok.mean():.0%} meet C1")
+        ax.legend(fontsize=7, loc="upper right")
+    return _save(fig, path)
+
+
+def _case_series(result, case: int):
+    for name in result.controllers:
+        trajs = result.trajectories[name]
+        if case < len(trajs):
+            yield name, trajs[case]
+
+
+def plot_case(result, path: Path, quantity: str, case: int) -> Path:
+    """Figs. 6-8 for one case: ``quantity`` is "velocity", "euler" or "control"."""
+    labels = {"velocity": ["vx [m/s]", "vy [m/s]", "vz [m/s]"],
+              "euler": ["pitch ϕ [deg]", "yaw ψ [deg]", "roll γ [deg]"],
+              "control": ["a1 (throttle)", "a2 (δy / δmax)", "a3 (δz / δmax)"]}[quantity]
+    fig, axes = _figure(3, 1, figsize=(7, 7), sharex=True)
+    for name, traj in _case_series(result, case):
+        t = traj["time"]
+        if quantity == "velocity":
+            data = traj["state"][:, VEL]
+        elif quantity == "euler":
+            data = traj["state"][:, EULER]
+        else:
+            data, t = traj["action"], t[1:]
+        for k in range(3):
+            axes[k].plot(t[: len(data)], data[:, k], label=name, lw=1.2)
+    for k, ax in enumerate(axes):
+        ax.set_ylabel(labels[k])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    titles = {"velocity": "Fig. 6: velocities", "euler": "Fig. 7: Euler angles", "control": "Fig. 8: commands"}
+    fig.suptitle(f"{titles[quantity]}, case {case + 1}")
+    return _save(fig, path)
+
+
+def read_training_log(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a training ``progress.csv`` as float arrays (blank cells as NaN)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    out = {}
+    for key in rows[0]:
+        values = []
+        for row in rows:
+            try:
+                values.append(float(row[key]))
+            except (TypeError, ValueError):
+                values.append(np.nan)
+        out[key] = np.asarray(values)
+    return out
+
+
+def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "episode",
+                         y_key: str = "episodic_return", window: int = 50) -> Path | None:
+    """Fig. 3: episodic return against episodes, one line per algorithm (mean of its seeds,
+    shaded min-max across seeds), smoothed with a moving average of ``window`` episodes."""
+    fig, ax = _figure(figsize=(7, 4))
+    drawn = False
+    for algo, files in logs.items():
+        curves = []
+        for f in files:
+            data = read_training_log(Path(f))
+            if x_key not in data or y_key not in data:
+                continue
+            x, y = data[x_key], data[y_key]
+            keep = np.isfinite(x) & np.isfinite(y)
+            x, y = x[keep], y[keep]
+            if len(y) == 0:
+                continue
+            kernel = np.ones(min(window, len(y))) / min(window, len(y))
+            curves.append((x, np.convolve(y, kernel, mode="same")))
+        if not curves:
+            continue
+        grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 300)
+        stacked = np.array([np.interp(grid, x, y) for x, y in curves])
+        line, = ax.plot(grid, stacked.mean(axis=0), label=f"{algo} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+        if len(curves) > 1:
+            ax.fill_between(grid, stacked.min(axis=0), stacked.max(axis=0), color=line.get_color(), alpha=0.2)
+        drawn = True
+    if not drawn:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+        return None
+    ax.set_xlabel(x_key.replace("_", " "))
+    ax.set_ylabel("episodic return")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Fig. 3: reward during training")
+    return _save(fig, path)
+
+
+def write_figures(result, out_dir: Path, training_logs: dict[str, list[Path]] | None = None,
+                  case: int = 25) -> list[Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    case = min(case, len(result.cases) - 1)
+    paths = [
+        plot_trajectories(result, out_dir / "fig4_trajectories.png"),
+        plot_landing_points(result, out_dir / "fig5_landing_points.png"),
+        plot_case(result, out_dir / "fig6_velocities.png", "velocity", case),
+        plot_case(result, out_dir / "fig7_euler_angles.png", "euler", case),
+        plot_case(result, out_dir / "fig8_controls.png", "control", case),
+    ]
+    if training_logs:
+        p = plot_training_curves(training_logs, out_dir / "fig3_training_curves.png")
+        if p:
+            paths.append(p)
+    return paths

@@ -1,0 +1,105 @@
+"""The evaluation: deterministic, schema-valid results, clear errors, figures produced."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import jsonschema
+import numpy as np
+import pytest
+
+from rocketland import evaluation
+from rocketland.cli import main
+
+
+class ScriptedController:
+    """Full thrust until 400 m, then a proportional vertical-speed law: lands some, misses some."""
+
+    name = "scripted"
+    env_kwargs: dict = {}
+    source = "tests"
+
+    def reset(self, info):
+        pass
+
+    def act(self, obs, info):
+        y, vy = info["state"]["position"][1], info["state"]["velocity"][1]
+        target = -max(2.0, 0.12 * y)
+        return np.array([np.clip(0.5 * (target - vy), -1, 1) if y < 400 else 1.0, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def tiny_result():
+    cases = evaluation.evaluation_cases(3, seed=7)
+    return evaluation.evaluate([ScriptedController()], cases, seed=7, progress=False,
+                               optimal=[4000.0, np.nan, 4100.0])
+
+
+def test_cases_are_deterministic_and_within_table_2():
+    a, b = evaluation.evaluation_cases(20, seed=3), evaluation.evaluation_cases(20, seed=3)
+    assert a == b
+    assert a != evaluation.evaluation_cases(20, seed=4)
+    for c in a:
+        assert -500 <= c["position"][0] <= 500 and c["position"][1] == 2500
+        assert -95 <= c["euler_deg"][0] <= -85 and c["velocity"][1] == -230
+
+
+def test_evaluation_is_deterministic_for_a_seed(tiny_result):
+    again = evaluation.evaluate([ScriptedController()], evaluation.evaluation_cases(3, seed=7), seed=7,
+                                progress=False, optimal=[4000.0, np.nan, 4100.0])
+    assert json.dumps(evaluation.to_jsonable_result(again)) == json.dumps(evaluation.to_jsonable_result(tiny_result))
+
+
+def test_results_json_validates_against_its_schema(tiny_result, tmp_path):
+    paths = evaluation.write_results(tiny_result, tmp_path)
+    data = json.loads(paths["json"].read_text())
+    schema = json.loads((resources.files("rocketland") / "results.schema.json").read_text())
+    jsonschema.validate(data, schema)
+    episode = data["controllers"]["scripted"]["episodes"][1]
+    assert episode["optimal_propellant_kg"] is None and episode["propellant_ratio"] is None
+    bad = json.loads(paths["json"].read_text())
+    del bad["controllers"]["scripted"]["episodes"][0]["landing_point"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+    rows = paths["csv"].read_text().strip().splitlines()
+    assert len(rows) == 1 + 3
+    with np.load(paths["npz"], allow_pickle=False) as npz:
+        assert npz["scripted.offsets"][-1] == len(npz["scripted.time"])
+
+
+def test_summary_matches_records(tiny_result):
+    entry = tiny_result.controllers["scripted"]
+    recs = entry["episodes"]
+    s = entry["summary"]
+    assert s["success_rate"] == np.mean([r["success"] for r in recs])
+    np.testing.assert_allclose(s["landing_point_mean"], np.mean([r["landing_point"] for r in recs], axis=0))
+    assert recs[0]["propellant_ratio"] == pytest.approx(recs[0]["propellant_kg"] / 4000.0)
+
+
+def test_figures_are_produced(tiny_result, tmp_path):
+    from rocketland import plots
+
+    log = tmp_path / "progress.csv"
+    log.write_text("episode,episodic_return\n" + "\n".join(f"{i},{i * 0.5}" for i in range(100)))
+    paths = plots.write_figures(tiny_result, tmp_path, {"sd3": [log]}, case=1)
+    names = {p.name for p in paths}
+    assert {"fig3_training_curves.png", "fig4_trajectories.png", "fig5_landing_points.png",
+            "fig6_velocities.png", "fig7_euler_angles.png", "fig8_controls.png"} <= names
+    for p in paths:
+        assert p.stat().st_size > 5_000
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_unknown_controller_and_bad_policy_give_clear_errors(tmp_path, capsys):
+    with pytest.raises(ValueError, match="unknown controller 'sd4'"):
+        evaluation.make_controller("sd4")
+    assert main(["evaluate", "--controller", "sd4", "--episodes", "1", "--out", str(tmp_path)]) == 2
+    assert "unknown controller" in capsys.readouterr().err
+    bad = tmp_path / "policy.json"
+    bad.write_text("{not json")
+    assert main(["evaluate", "--policy", str(bad), "--episodes", "1", "--out", str(tmp_path)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", str(tmp_path / "missing.json"), "--episodes", "1",
+                 "--out", str(tmp_path)]) == 2
+    assert "does not exist" in capsys.readouterr().err
