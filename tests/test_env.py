@@ -284,3 +284,22 @@ def test_render_rgb_array():
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     assert img.std() > 0  # something was drawn
+
+
+def test_shaping_is_off_by_default_and_a_potential_difference_when_on():
+    env = RocketLandingEnv()
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(3))
+    assert info["reward_terms"]["shaping"] == 0.0
+    k, tau, gamma = 0.1, 12.0, 0.99
+    env = RocketLandingEnv(reward={"shaping": k, "shaping_time_constant": tau, "shaping_gamma": gamma})
+    _, info0 = env.reset(seed=0)
+
+    def potential(state):
+        v_ref = -np.asarray(state["position"]) / tau - np.array([0.0, 1.0, 0.0])
+        return -k * np.linalg.norm(np.asarray(state["velocity"]) - v_ref)
+
+    _, reward, _, _, info1 = env.step(np.array([0.5, 0.1, -0.1]))
+    expected = gamma * potential(info1["state"]) - potential(info0["state"])
+    assert info1["reward_terms"]["shaping"] == pytest.approx(expected, rel=1e-9)
+    assert sum(info1["reward_terms"].values()) == pytest.approx(reward, rel=1e-12)

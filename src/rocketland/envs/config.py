@@ -142,6 +142,15 @@ class RewardParams:
     0.10 + 0.048 per step while its fuel term at hover thrust (~343 kN) costs
     1.5e-4 * 343e3/345 = 0.149 per step, so the net is <= 0: the dense terms guide, they never
     make loitering better than landing. Full thrust costs 0.33 per step.
+
+    The paper's reward cannot tell a 200 m/s impact from a 3 m/s one (both pay -lambda_fail),
+    so it gives a learner no gradient towards a soft touchdown. ``shaping > 0`` adds the term
+    ``R_shaping = gamma Phi(s') - Phi(s)`` with ``Phi(s) = -k |v - v_ref(r)|``, the reference
+    velocity field ``v_ref = -r/tau - v_td y_hat`` flying straight at the pad and slowing with
+    the distance. It is potential-based shaping (Ng, Harada & Russell 1999) except that Phi is
+    also evaluated at the terminal state, which adds a terminal reward Phi(s_T) grading how
+    close to the reference a touchdown or a crash was. Off by default (the env's reward is the
+    paper's); the training presets switch it on and say so.
     """
 
     success: float = 100.0  # lambda_success: paid once when C1 holds at touchdown
@@ -152,9 +161,18 @@ class RewardParams:
     velocity: float = 0.05  # lambda_vel: max 0.05 per step when flying straight at the pad
     angle: float = 0.6  # lambda_angle: max 0.048 per step when upright
     angle_sigma_deg: tuple[float, float, float] = (5.0, 5.0, 5.0)  # sigma_phi, psi, gamma
+    # -- optional shaping, NOT in the paper (off by default; see docs/model.md section 7) --
+    shaping: float = 0.0  # k, per m/s of velocity error; 0 reproduces the paper's reward
+    shaping_time_constant: float = 12.0  # s, tau of the reference velocity field -r/tau
+    shaping_touchdown_speed: float = 1.0  # m/s, descent speed the field asks for at the pad
+    shaping_gamma: float = 0.99  # discount of the potential difference (the agents' gamma)
 
     def __post_init__(self) -> None:
         owner = "RewardParams"
+        _require(owner, "shaping", self.shaping, 0.0, 1e3)
+        _require(owner, "shaping_time_constant", self.shaping_time_constant, 0.1, 1e3)
+        _require(owner, "shaping_touchdown_speed", self.shaping_touchdown_speed, 0.0, 100.0)
+        _require(owner, "shaping_gamma", self.shaping_gamma, 0.0, 1.0)
         for name in ("success", "fail", "fuel", "position", "velocity", "angle"):
             _require(owner, name, getattr(self, name), 0.0, 1e6)
         for name in ("position_sigma", "angle_sigma_deg"):

@@ -175,6 +175,7 @@ class LandingTask:
 
         terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
                                   terminated & ~success)
+        terms["shaping"] = self.shaping_term(states, nxt)
         reward = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
                    "burn_fraction": burn_fraction}
@@ -243,6 +244,20 @@ class LandingTask:
             "velocity": rw.velocity * velocity_target_cosine(states[:, 0:3], states[:, 3:6]),
             "angle": rw.angle / 3.0 * gaussian_density(errors, asig).sum(axis=1),
         }
+
+    def shaping_potential(self, states: np.ndarray) -> np.ndarray:
+        """``Phi(s) = -k |v - v_ref(r)|`` with ``v_ref = -r/tau - v_td y_hat`` (RewardParams)."""
+        rw = self.config.reward
+        v_ref = -states[:, 0:3] / rw.shaping_time_constant
+        v_ref[:, 1] -= rw.shaping_touchdown_speed
+        return -rw.shaping * np.linalg.norm(states[:, 3:6] - v_ref, axis=1)
+
+    def shaping_term(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """``gamma Phi(s') - Phi(s)``; zeros when shaping is off (the paper's reward)."""
+        rw = self.config.reward
+        if rw.shaping == 0.0:
+            return np.zeros(before.shape[0])
+        return rw.shaping_gamma * self.shaping_potential(after) - self.shaping_potential(before)
 
     # -- reporting ------------------------------------------------------------------------------------
     @staticmethod
