@@ -105,13 +105,16 @@ def _fused_linear_relu():
 
 _FUSED = None
 _FUSED_CHECKED = False
+_FUSED_MIN_ELEMENTS = 1 << 20
 
 
 def _linear_relu(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     global _FUSED, _FUSED_CHECKED
     if not _FUSED_CHECKED:
         _FUSED, _FUSED_CHECKED = _fused_linear_relu(), True
-    if _FUSED is not None and x.device.type == "cpu" and x.dtype == torch.bfloat16:
+    # oneDNN sets up a primitive per call (~0.5 ms): only worth it for large products
+    big = x.shape[0] * w.shape[0] >= _FUSED_MIN_ELEMENTS
+    if _FUSED is not None and big and x.device.type == "cpu" and x.dtype == torch.bfloat16:
         return _FUSED(x, w, b, "relu", [], "")
     return F.relu_(F.linear(x, w, b))
 

@@ -1,0 +1,167 @@
+"""Training loop: reproducibility, exact resume, checkpoint integrity, the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from rocketland.agents import config_from_dict, load_policy
+from rocketland.cli import main
+from rocketland.training import Trainer, load_checkpoint
+
+
+def small_config(algo: str, total_steps: int = 800, **run):
+    """Pendulum (200-step episodes), tiny networks, learning from step 200, checkpoint every
+    400 steps (a checkpoint cuts running episodes, so it must be longer than one)."""
+    run_values = {"env_id": "Pendulum-v1", "total_steps": total_steps, "num_envs": 1,
+                  "eval_every": 400, "eval_episodes": 2, "checkpoint_every": 400,
+                  "log_every": 100, "num_threads": 1, "device": "cpu", "seed": 7}
+    run_values.update(run)
+    return config_from_dict({"preset": "sb3",
+                             "agent": {"hidden_sizes": [32, 32], "learning_starts": 200,
+                                       "batch_size": 64, "num_noise_samples": 8,
+                                       "buffer_size": 5000},
+                             "run": run_values}, algo)
+
+
+def curve(run_dir):
+    """Every logged row except wall-clock throughput."""
+    with (run_dir / "metrics.csv").open() as fh:
+        return [row for row in csv.DictReader(fh) if row["tag"] != "charts/SPS"]
+
+
+def final_weights(run_dir):
+    ckpt = json.loads((run_dir / "checkpoints" / "latest.json").read_text())
+    return load_file(str(run_dir / "checkpoints" / ckpt["directory"] / "agent.safetensors"))
+
+
+def assert_same_weights(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert np.array_equal(a[key].numpy(), b[key].numpy()), key
+
+
+@pytest.mark.parametrize("algo", ["td3", "sd3"])
+def test_same_seed_gives_identical_curve(tmp_path, algo):
+    for name in ("a", "b"):
+        Trainer(small_config(algo), tmp_path / name, progress=False, tensorboard=False).train()
+    rows = curve(tmp_path / "a")
+    assert any(r["tag"] == "charts/episodic_return" for r in rows)
+    assert any(r["tag"] == "losses/qf1_loss" for r in rows)
+    assert rows == curve(tmp_path / "b")
+    assert_same_weights(final_weights(tmp_path / "a"), final_weights(tmp_path / "b"))
+    other = small_config(algo, seed=8)
+    Trainer(other, tmp_path / "c", progress=False, tensorboard=False).train()
+    assert curve(tmp_path / "c") != rows
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "sd3"])
+def test_interrupted_and_resumed_run_matches_uninterrupted(tmp_path, algo):
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    Trainer(small_config(algo, 1200), full, progress=False, tensorboard=False).train()
+    # crash at step 700: the checkpoint at 400 is the newest; rows logged after it must go
+    summary = Trainer(small_config(algo, 1200), cut, progress=False,
+                      tensorboard=False).train(_stop_after=700)
+    assert summary["stopped"]
+    assert json.loads((cut / "checkpoints" / "latest.json").read_text())["global_step"] == 400
+    Trainer.resume(cut, progress=False, tensorboard=False).train()
+    assert curve(cut) == curve(full)
+    assert_same_weights(final_weights(cut), final_weights(full))
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    np.testing.assert_array_equal(load_policy(cut)(obs), load_policy(full)(obs))
+
+
+def test_finished_run_can_be_extended_on_resume(tmp_path):
+    full, short = tmp_path / "full", tmp_path / "short"
+    Trainer(small_config("td3", 800), full, progress=False, tensorboard=False).train()
+    Trainer(small_config("td3", 400), short, progress=False, tensorboard=False).train()
+    Trainer.resume(short, total_steps=800, progress=False, tensorboard=False).train()
+    assert_same_weights(final_weights(short), final_weights(full))
+
+
+def _make_run(tmp_path):
+    run_dir = tmp_path / "run"
+    Trainer(small_config("td3", 400), run_dir, progress=False, tensorboard=False).train()
+    ckpt_dir = run_dir / "checkpoints" / "step_000000000400"
+    return run_dir, ckpt_dir
+
+
+@pytest.mark.parametrize("damage", ["truncate_weights", "flip_replay_byte", "garbage_pointer",
+                                    "truncate_state", "missing_file"])
+def test_damaged_checkpoint_gives_clear_error(tmp_path, damage):
+    run_dir, ckpt_dir = _make_run(tmp_path)
+    load_checkpoint(run_dir)  # intact: loads
+    if damage == "truncate_weights":
+        path = ckpt_dir / "agent.safetensors"
+        path.write_bytes(path.read_bytes()[:100])
+    elif damage == "flip_replay_byte":
+        path = ckpt_dir / "replay.npz"
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        path.write_bytes(bytes(data))
+    elif damage == "garbage_pointer":
+        (run_dir / "checkpoints" / "latest.json").write_bytes(b"\x80\x04garbage")
+    elif damage == "truncate_state":
+        path = ckpt_dir / "state.json"
+        path.write_text(path.read_text()[:50])
+    elif damage == "missing_file":
+        (ckpt_dir / "replay.npz").unlink()
+    with pytest.raises(ValueError, match="corrupted|truncated|missing"):
+        Trainer.resume(run_dir, progress=False, tensorboard=False)
+    # the command line reports it as a clean error, exit code 2
+    assert main(["train", "--run-dir", str(run_dir), "--resume", "--no-progress"]) == 2
+
+
+def test_damaged_checkpoint_without_digests_still_never_loads_garbage(tmp_path):
+    # even if an attacker rewrites latest.json to match, the files are only ever parsed as
+    # safetensors / npz without pickle
+    run_dir, ckpt_dir = _make_run(tmp_path)
+    np.save(ckpt_dir / "evil.npy", np.array([object()], dtype=object), allow_pickle=True)
+    (ckpt_dir / "evil.npy").replace(ckpt_dir / "replay.npz")
+    pointer_path = run_dir / "checkpoints" / "latest.json"
+    pointer = json.loads(pointer_path.read_text())
+    from rocketland.training import _sha256
+
+    pointer["files"]["replay.npz"] = _sha256(ckpt_dir / "replay.npz")
+    pointer_path.write_text(json.dumps(pointer))
+    with pytest.raises(ValueError, match="replay"):
+        Trainer.resume(run_dir, progress=False, tensorboard=False)
+
+
+def test_cli_trains_and_refuses_to_overwrite(tmp_path, capsys):
+    config = tmp_path / "cfg.toml"
+    config.write_text('preset = "sb3"\n[agent]\nhidden_sizes = [16, 16]\nlearning_starts = 100\n'
+                      '[run]\neval_episodes = 1\ncheckpoint_every = 0\nnum_threads = 1\nlog_every = 100\n')
+    run_dir = tmp_path / "cli"
+    argv = ["train", "--algo", "sd3", "--config", str(config), "--seed", "3", "--run-dir",
+            str(run_dir), "--total-steps", "400", "--env", "Pendulum-v1", "--no-progress"]
+    assert main(argv) == 0
+    meta = json.loads((run_dir / "policy.json").read_text())
+    assert meta["algo"] == "sd3" and meta["obs_dim"] == 3 and meta["env_id"] == "Pendulum-v1"
+    assert (run_dir / "tb").is_dir()
+    tags = {row["tag"] for row in curve(run_dir)}
+    assert {"charts/episodic_return", "charts/episodic_length", "losses/qf1_loss",
+            "losses/actor_loss", "eval/episodic_return"} <= tags
+    assert main(argv) == 2  # existing run, no --resume
+    assert "--resume" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[agent]\nbeta = -1\n")
+    assert main(["train", "--config", str(bad), "--run-dir", str(tmp_path / "x")]) == 2
+    assert "agent.beta" in capsys.readouterr().err
+
+
+def test_rocket_env_trains_if_available(tmp_path):
+    envs = pytest.importorskip("rocketland.envs")
+    if not hasattr(envs, "make_vector_env"):
+        pytest.skip("rocketland.envs.make_vector_env not built yet")
+    cfg = small_config("sd3", 200, env_id="rocketland/RocketLanding-v0", eval_episodes=1,
+                       eval_every=0, checkpoint_every=0)
+    cfg.agent.learning_starts = 100
+    summary = Trainer(cfg, tmp_path / "rocket", progress=False, tensorboard=False).train()
+    assert summary["global_step"] == 200
+    policy = load_policy(tmp_path / "rocket")
+    assert policy.act_dim == 3
