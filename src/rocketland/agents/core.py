@@ -70,11 +70,12 @@ class OffPolicyAgent:
         return target
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor,
-              params: list[torch.nn.Parameter]) -> None:
+              nets: list[torch.nn.Module]) -> None:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if self.cfg.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
+        if self.cfg.max_grad_norm > 0:  # each network clipped on its own norm
+            for net in nets:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), self.cfg.max_grad_norm)
         optimizer.step()
 
     def _actor_loss(self, actor: Actor, critic: Critic, obs: torch.Tensor) -> torch.Tensor:
@@ -196,14 +197,14 @@ class TD3Agent(OffPolicyAgent):
         target = self.target_values(b)
         current = [critic(b["obs"], b["actions"]) for critic in self.critics]
         losses = [F.mse_loss(q, target) for q in current]
-        self._step(self.critic_opt, sum(losses), self.critic_params)
+        self._step(self.critic_opt, sum(losses), self.critics)
         metrics = {"losses/qf1_loss": losses[0].detach(),
                    "losses/qf1_values": current[0].detach().mean()}
         if self.n_critics > 1:
             metrics["losses/qf2_loss"] = losses[1].detach()
         if self.num_updates % self.policy_delay == 0:
             actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"])
-            self._step(self.actor_opt, actor_loss, list(self.actor.parameters()))
+            self._step(self.actor_opt, actor_loss, [self.actor])
             for critic, target_net in zip(self.critics, self.critic_targets, strict=True):
                 polyak_update(target_net, critic, self.cfg.tau)
             polyak_update(self.actor_target, self.actor, self.cfg.tau)
@@ -237,10 +238,13 @@ class SD3Agent(OffPolicyAgent):
         self.critics = [self._make_critic() for _ in range(2)]
         self.actor_targets = [self._target_of(a) for a in self.actors]
         self.critic_targets = [self._target_of(c) for c in self.critics]
-        self.actor_opts = [_adam(a.parameters(), config.actor_lr, self.device)
-                           for a in self.actors]
-        self.critic_opts = [_adam(c.parameters(), config.critic_lr, self.device)
-                            for c in self.critics]
+        # one Adam over both critics and one over both actors: Adam is elementwise, and a
+        # parameter without a gradient in a step is skipped, so this is exactly two
+        # optimisers per pair, with half the optimiser calls when both pairs step together
+        self.actor_opt = _adam([p for a in self.actors for p in a.parameters()],
+                               config.actor_lr, self.device)
+        self.critic_opt = _adam([p for c in self.critics for p in c.parameters()],
+                                config.critic_lr, self.device)
         self.target_dtype = resolve_target_dtype(config.target_precision, self.device)
 
     @torch.no_grad()
@@ -269,25 +273,47 @@ class SD3Agent(OffPolicyAgent):
         return b["rewards"] + cfg.gamma * (1.0 - b["terminated"]) * soft_value
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        """Per pair i: critic i, then actor i against critic i, then pair i's targets.
+
+        With ``batched_pair_targets`` both targets come first (one pass over the samples of
+        both pairs); the pairs then no longer interact within the update, so both critics
+        step together, then both actors against their updated critics, then all targets:
+        the same arithmetic as the per-pair order, with half the backward/optimiser calls.
+        Without it, pair 2's target is computed after pair 1's soft update (authors' order).
+        """
         b = self.batch_to_tensors(batch)
         self.num_updates += 1
-        batched = self.cfg.batched_pair_targets
-        targets = self.target_values(b, (0, 1)) if batched else None
         metrics: dict[str, torch.Tensor] = {}
+        if self.cfg.batched_pair_targets:
+            targets = self.target_values(b, (0, 1))
+            q = [self.critics[i](b["obs"], b["actions"]) for i in range(2)]
+            critic_losses = [F.mse_loss(q[i], targets[i]) for i in range(2)]
+            self._step(self.critic_opt, critic_losses[0] + critic_losses[1], self.critics)
+            actor_losses = [self._actor_loss(self.actors[i], self.critics[i], b["obs"])
+                            for i in range(2)]
+            self._step(self.actor_opt, actor_losses[0] + actor_losses[1], self.actors)
+            for i in range(2):
+                self._soft_update_pair(i)
+        else:
+            q, critic_losses, actor_losses = [], [], []
+            for i in range(2):
+                y = self.target_values(b, (i,))[0]
+                q.append(self.critics[i](b["obs"], b["actions"]))
+                critic_losses.append(F.mse_loss(q[i], y))
+                self._step(self.critic_opt, critic_losses[i], [self.critics[i]])
+                actor_losses.append(self._actor_loss(self.actors[i], self.critics[i], b["obs"]))
+                self._step(self.actor_opt, actor_losses[i], [self.actors[i]])
+                self._soft_update_pair(i)
         for i in range(2):
-            y = targets[i] if batched else self.target_values(b, (i,))[0]
-            critic, actor = self.critics[i], self.actors[i]
-            q = critic(b["obs"], b["actions"])
-            critic_loss = F.mse_loss(q, y)
-            self._step(self.critic_opts[i], critic_loss, list(critic.parameters()))
-            actor_loss = self._actor_loss(actor, critic, b["obs"])
-            self._step(self.actor_opts[i], actor_loss, list(actor.parameters()))
-            polyak_update(self.critic_targets[i], critic, self.cfg.tau)
-            polyak_update(self.actor_targets[i], actor, self.cfg.tau)
-            metrics[f"losses/qf{i + 1}_loss"] = critic_loss.detach()
-            metrics[f"losses/qf{i + 1}_values"] = q.detach().mean()
-            metrics["losses/actor_loss" if i == 0 else "losses/actor2_loss"] = actor_loss.detach()
+            metrics[f"losses/qf{i + 1}_loss"] = critic_losses[i].detach()
+            metrics[f"losses/qf{i + 1}_values"] = q[i].detach().mean()
+        metrics["losses/actor_loss"] = actor_losses[0].detach()
+        metrics["losses/actor2_loss"] = actor_losses[1].detach()
         return metrics
+
+    def _soft_update_pair(self, i: int) -> None:
+        polyak_update(self.critic_targets[i], self.critics[i], self.cfg.tau)
+        polyak_update(self.actor_targets[i], self.actors[i], self.cfg.tau)
 
     def modules(self) -> dict[str, torch.nn.Module]:
         mods: dict[str, torch.nn.Module] = {}
@@ -299,10 +325,7 @@ class SD3Agent(OffPolicyAgent):
         return mods
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        opts: dict[str, torch.optim.Optimizer] = {}
-        for i in range(2):
-            opts[f"actor{i + 1}"], opts[f"critic{i + 1}"] = self.actor_opts[i], self.critic_opts[i]
-        return opts
+        return {"actors": self.actor_opt, "critics": self.critic_opt}
 
     def policy_modules(self) -> dict[str, torch.nn.Module]:
         return {"actor1": self.actors[0], "actor2": self.actors[1],

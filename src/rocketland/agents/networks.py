@@ -124,23 +124,35 @@ def critic_on_samples(critic: Critic, next_obs: torch.Tensor, actions: torch.Ten
                       dtype: torch.dtype) -> torch.Tensor:
     """Q(s'_b, a_{p,b,k}) for every sample: next_obs [B, S], actions [P, B, K, A] -> [P, B, K].
 
-    Speed tricks (the whole cost of SD3 is here: the critic runs on P*K times the batch):
-    * the observation part of the first layer, obs_in(s'), depends only on the next-state, so
-      it is computed once per s' (in fp32) and broadcast over the P*K samples;
-    * everything after it runs in ``dtype`` (bf16 on AMX: the 256x256 layer dominates and runs
-      ~8x faster), with matmul + bias + ReLU fused where oneDNN offers it;
-    * the output layer returns fp32.
+    The whole cost of SD3 is here: the critic runs on P*K times the batch. Measured on a
+    2-core AMX CPU (B=256, K=50, P=2, width 256), see docs/agents.md:
+
+    * fp32: the observation part of the first layer, obs_in(s'), depends only on the
+      next-state, so it is computed once per s' and broadcast-added over the P*K samples
+      (saves the S x width product per sample: 3.9 ms instead of 4.9 ms for this layer);
+    * bf16 (AMX): the layer is bound by writing its [P*B*K, width] output, not by FLOPs, so
+      one fused oneDNN matmul + bias + ReLU over the narrow (S+A)-wide input, which writes
+      the output once, beats the split's three passes (1.2 ms vs 3.7 ms). The hidden
+      width x width layers (the FLOPs) run as fused bf16 matmul + bias + ReLU;
+    * the output layer is a matrix-vector product, returned in fp32.
     """
     P, B, K, A = actions.shape
+    S = next_obs.shape[-1]
     width = critic.obs_in.out_features
-    obs_part = critic.obs_in(next_obs)  # [B, H] fp32, once per next-state
-    act_part = F.linear(actions.reshape(P, B, K, A).to(dtype), critic.act_in.weight.to(dtype))
-    h = act_part.view(P, B, K, width).add_(obs_part.to(dtype).view(1, B, 1, width)).relu_()
-    h = h.view(P * B * K, width)
+    if dtype == torch.float32:
+        obs_part = critic.obs_in(next_obs)  # [B, H], once per next-state
+        h = F.linear(actions.reshape(P * B * K, A), critic.act_in.weight)
+        h = h.view(P, B, K, width).add_(obs_part.view(1, B, 1, width)).relu_()
+        h = h.view(P * B * K, width)
+    else:
+        x = torch.cat([next_obs.to(dtype).view(1, B, 1, S).expand(P, B, K, S),
+                       actions.to(dtype)], dim=-1).view(P * B * K, S + A)
+        w1 = torch.cat([critic.obs_in.weight, critic.act_in.weight], dim=1).to(dtype)
+        h = _linear_relu(x, w1, critic.obs_in.bias.to(dtype))
     for layer in critic.hidden:
         h = _linear_relu(h, layer.weight.to(dtype), layer.bias.to(dtype))
-    q = F.linear(h, critic.out.weight.to(dtype), critic.out.bias.to(dtype))
-    return q.float().view(P, B, K)
+    q = torch.mv(h, critic.out.weight[0].to(dtype)).float() + critic.out.bias.float()
+    return q.view(P, B, K)
 
 
 @torch.no_grad()
