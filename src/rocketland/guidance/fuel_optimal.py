@@ -50,6 +50,11 @@ FEASIBLE_STATUSES = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 INFEASIBLE_STATUSES = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
 SOLVER = cp.CLARABEL
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # 0.618..., golden-section shrink factor
+NO_SPEED_CAP = 1e4  # m/s, "no cap" value of the horizontal speed bound
+# scaling of the program's variables (time unit LENGTH_UNIT / SPEED_UNIT = 10 s)
+LENGTH_UNIT = 1000.0  # m
+SPEED_UNIT = 100.0  # m/s
+ACCEL_UNIT = SPEED_UNIT**2 / LENGTH_UNIT  # 10 m/s^2
 
 
 @dataclass
@@ -126,29 +131,37 @@ class PowerDescentProgram:
         n = int(nodes)
         self.nodes = n
         t0 = time.perf_counter()
-        self.r0 = cp.Parameter(3, name="r0")
-        self.v0 = cp.Parameter(3, name="v0")
-        self.z_initial = cp.Parameter(name="z_initial")
-        self.r_final = cp.Parameter(3, name="r_final")
-        self.v_final = cp.Parameter(3, name="v_final")
-        self.dt = cp.Parameter(nonneg=True, name="dt")
-        self.dt_sq = cp.Parameter(nonneg=True, name="dt_sq")
-        self.g_dt = cp.Parameter(3, name="g_dt")
-        self.g_dt_sq_half = cp.Parameter(3, name="g_dt_sq_half")
-        self.alpha_dt_half = cp.Parameter(nonneg=True, name="alpha_dt_half")
-        # z0 profile and e^{z0}/rho so the thrust bounds read (param * sigma) vs f(z - z0)
-        self.z_ref = cp.Parameter(n + 1, name="z_ref")
-        self.inv_lower = cp.Parameter(n + 1, nonneg=True, name="inv_lower")
-        self.inv_upper = cp.Parameter(n + 1, nonneg=True, name="inv_upper")
-        self.z_dry = cp.Parameter(name="z_dry")
+        # Variables are scaled to O(1) (length 1 km, speed 100 m/s, acceleration 10 m/s^2, log
+        # mass relative to the start): unscaled, Clarabel reported numerical errors on a share
+        # of these problems. Parameters carry the scaled coefficients.
+        self.r0 = cp.Parameter(3, name="r0_scaled")
+        self.v0 = cp.Parameter(3, name="v0_scaled")
+        self.r_final = cp.Parameter(3, name="r_final_scaled")
+        self.v_final = cp.Parameter(3, name="v_final_scaled")
+        self.c_rv = cp.Parameter(nonneg=True, name="dt_V_over_L")
+        self.c_ru = cp.Parameter(nonneg=True, name="dt2_A_over_L")
+        self.c_vu = cp.Parameter(nonneg=True, name="dt_A_over_2V")
+        self.g_r = cp.Parameter(3, name="g_dt2_over_2L")
+        self.g_v = cp.Parameter(3, name="g_dt_over_V")
+        self.c_z = cp.Parameter(nonneg=True, name="alpha_dt_A_over_2")
+        # z0 profile (relative to ln m0) and A e^{z0}/rho: the thrust bounds read
+        # (param * sigma) against a function of (z - z0), never a product of two parameters
+        self.z_ref = cp.Parameter(n + 1, name="z_ref_relative")
+        self.inv_lower = cp.Parameter(n + 1, nonneg=True, name="A_mref_over_rho1")
+        self.inv_upper = cp.Parameter(n + 1, nonneg=True, name="A_mref_over_rho2")
+        self.z_dry = cp.Parameter(name="z_dry_relative")
         self.cos_tilt = cp.Parameter(n + 1, nonneg=True, name="cos_tilt")
         self.tan_glide = cp.Parameter(nonneg=True, name="tan_glide")
+        # optional cap on the horizontal speed growing with height: |v_h| <= k y + c
+        # (MPC: the lateral work is done while high); k L/V and c/V as Parameters
+        self.lateral_speed_per_height = cp.Parameter(nonneg=True, name="k_L_over_V")
+        self.lateral_speed_offset = cp.Parameter(name="c_over_V")
 
-        r = cp.Variable((n + 1, 3), name="r")
-        v = cp.Variable((n + 1, 3), name="v")
-        u = cp.Variable((n + 1, 3), name="u")
-        z = cp.Variable(n + 1, name="z")
-        sigma = cp.Variable(n + 1, name="sigma")
+        r = cp.Variable((n + 1, 3), name="r_scaled")
+        v = cp.Variable((n + 1, 3), name="v_scaled")
+        u = cp.Variable((n + 1, 3), name="u_scaled")
+        z = cp.Variable(n + 1, name="z_relative")
+        sigma = cp.Variable(n + 1, name="sigma_scaled")
         self.r, self.v, self.u, self.z, self.sigma = r, v, u, z, sigma
 
         ones = np.ones((n, 1))
@@ -156,15 +169,15 @@ class PowerDescentProgram:
         constraints = [
             r[0] == self.r0,
             v[0] == self.v0,
-            z[0] == self.z_initial,
+            z[0] == 0.0,
             r[n] == self.r_final,
             v[n] == self.v_final,
             # first-order hold on u: exact integration of the double integrator
-            v[1:] == v[:-1] + (self.dt / 2) * (u[:-1] + u[1:]) + ones @ cp.reshape(
-                self.g_dt, (1, 3), order="C"),
-            r[1:] == r[:-1] + self.dt * v[:-1] + self.dt_sq * (u[:-1] / 3 + u[1:] / 6)
-            + ones @ cp.reshape(self.g_dt_sq_half, (1, 3), order="C"),
-            z[1:] == z[:-1] - self.alpha_dt_half * (sigma[:-1] + sigma[1:]),
+            v[1:] == v[:-1] + self.c_vu * (u[:-1] + u[1:])
+            + ones @ cp.reshape(self.g_v, (1, 3), order="C"),
+            r[1:] == r[:-1] + self.c_rv * v[:-1] + self.c_ru * (u[:-1] / 3 + u[1:] / 6)
+            + ones @ cp.reshape(self.g_r, (1, 3), order="C"),
+            z[1:] == z[:-1] - self.c_z * (sigma[:-1] + sigma[1:]),
             cp.norm(u, 2, axis=1) <= sigma,
             1 - dz + 0.5 * cp.square(dz) <= cp.multiply(self.inv_lower, sigma),
             cp.multiply(self.inv_upper, sigma) <= 1 - dz,
@@ -172,6 +185,8 @@ class PowerDescentProgram:
             z >= self.z_dry,
             u[:, 1] >= cp.multiply(self.cos_tilt, sigma),
             self.tan_glide * cp.norm(r[:, [0, 2]], 2, axis=1) <= r[:, 1],
+            cp.norm(v[:, [0, 2]], 2, axis=1)
+            <= self.lateral_speed_per_height * r[:, 1] + self.lateral_speed_offset,
         ]
         self.problem = cp.Problem(cp.Maximize(z[n]), constraints)
         if not self.problem.is_dpp():  # pragma: no cover - guards the formulation above
@@ -187,9 +202,10 @@ class PowerDescentProgram:
     def _set_dummy_parameters(self) -> None:
         config = GuidanceConfig(nodes=self.nodes)
         self._set_parameters(np.array([0, 2500.0, 0]), np.array([0, -230.0, 0]), 35000.0, 25.0,
-                             config, None)
+                             config, None, None)
 
-    def _set_parameters(self, r0, v0, m0, tf, config: GuidanceConfig, cos_tilt) -> None:
+    def _set_parameters(self, r0, v0, m0, tf, config: GuidanceConfig, cos_tilt,
+                        lateral_speed_cap) -> None:
         n = self.nodes
         alpha = config.mass_flow_per_newton
         dt = tf / n
@@ -197,31 +213,43 @@ class PowerDescentProgram:
         times = np.linspace(0.0, tf, n + 1)
         # lightest possible mass at t (max thrust since 0); floored so the log stays defined
         mass_ref = np.maximum(m0 - alpha * config.thrust_max_n * times, 0.5 * config.dry_mass_kg)
-        self.r0.value = np.asarray(r0, dtype=float)
-        self.v0.value = np.asarray(v0, dtype=float)
-        self.z_initial.value = math.log(m0)
-        self.r_final.value = np.asarray(config.target_position, dtype=float)
-        self.v_final.value = np.asarray(config.target_velocity, dtype=float)
-        self.dt.value = dt
-        self.dt_sq.value = dt * dt
-        self.g_dt.value = g * dt
-        self.g_dt_sq_half.value = g * dt * dt / 2
-        self.alpha_dt_half.value = alpha * dt / 2
-        self.z_ref.value = np.log(mass_ref)
-        self.inv_lower.value = mass_ref / config.thrust_min_n
-        self.inv_upper.value = mass_ref / config.thrust_max_n
-        self.z_dry.value = math.log(config.dry_mass_kg)
+        z_initial = math.log(m0)
+        self.r0.value = np.asarray(r0, dtype=float) / LENGTH_UNIT
+        self.v0.value = np.asarray(v0, dtype=float) / SPEED_UNIT
+        self.r_final.value = np.asarray(config.target_position, dtype=float) / LENGTH_UNIT
+        self.v_final.value = np.asarray(config.target_velocity, dtype=float) / SPEED_UNIT
+        self.c_rv.value = dt * SPEED_UNIT / LENGTH_UNIT
+        self.c_ru.value = dt * dt * ACCEL_UNIT / LENGTH_UNIT
+        self.c_vu.value = dt * ACCEL_UNIT / (2 * SPEED_UNIT)
+        self.g_r.value = g * dt * dt / (2 * LENGTH_UNIT)
+        self.g_v.value = g * dt / SPEED_UNIT
+        self.c_z.value = alpha * dt * ACCEL_UNIT / 2
+        self.z_ref.value = np.log(mass_ref) - z_initial
+        self.inv_lower.value = ACCEL_UNIT * mass_ref / config.thrust_min_n
+        self.inv_upper.value = ACCEL_UNIT * mass_ref / config.thrust_max_n
+        self.z_dry.value = math.log(config.dry_mass_kg) - z_initial
         if cos_tilt is None:
             cos_tilt = np.full(n + 1, config.cos_max_tilt)
         self.cos_tilt.value = np.asarray(cos_tilt, dtype=float)
         self.tan_glide.value = config.tan_glide_slope
+        if lateral_speed_cap is None:  # (per height, floor); a huge floor disables it
+            lateral_speed_cap = (0.0, NO_SPEED_CAP)
+        k, floor = float(lateral_speed_cap[0]), float(lateral_speed_cap[1])
+        self.lateral_speed_per_height.value = k * LENGTH_UNIT / SPEED_UNIT
+        self.lateral_speed_offset.value = floor / SPEED_UNIT
 
     def solve(self, r0, v0, m0: float, tf: float, config: GuidanceConfig,
-              cos_tilt: np.ndarray | None = None) -> Solution:
-        """Solve with final time ``tf`` fixed. Never raises on solver trouble: see ``status``."""
+              cos_tilt: np.ndarray | None = None,
+              lateral_speed_cap: tuple[float, float] | None = None) -> Solution:
+        """Solve with final time ``tf`` fixed. Never raises on solver trouble: see ``status``.
+
+        ``cos_tilt`` (N+1): per-node cosine of the tilt limit (default: config's angle).
+        ``lateral_speed_cap``: ``(k, floor)`` for ``|(v_x, v_z)| <= k (y - y_f) + floor`` at
+        every node (default: none).
+        """
         if not (np.isfinite(tf) and tf > 0):
             return Solution(status="invalid_input", tf=float(tf))
-        self._set_parameters(r0, v0, m0, tf, config, cos_tilt)
+        self._set_parameters(r0, v0, m0, tf, config, cos_tilt, lateral_speed_cap)
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():
@@ -236,17 +264,17 @@ class PowerDescentProgram:
             return Solution(status=str(status), tf=float(tf), solve_time_s=elapsed)
         n = self.nodes
         times = np.linspace(0.0, tf, n + 1)
-        masses = np.exp(self.z.value)
-        u = np.array(self.u.value)
-        sigma = np.array(self.sigma.value)
+        masses = m0 * np.exp(self.z.value)
+        u = np.array(self.u.value) * ACCEL_UNIT
+        sigma = np.array(self.sigma.value) * ACCEL_UNIT
         gap = (sigma - np.linalg.norm(u, axis=1)) / np.maximum(sigma, 1e-12)
         return Solution(
             status=str(status),
             tf=float(tf),
             propellant_kg=float(m0 - masses[-1]),
             times=times,
-            positions=np.array(self.r.value),
-            velocities=np.array(self.v.value),
+            positions=np.array(self.r.value) * LENGTH_UNIT,
+            velocities=np.array(self.v.value) * SPEED_UNIT,
             thrust_accelerations=u,
             thrusts=u * masses[:, None],
             masses=masses,

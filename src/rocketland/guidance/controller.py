@@ -1,0 +1,619 @@
+"""G-FOLD-style model-predictive guidance with an attitude inner loop: a controller a GNC
+engineer would fly in ``RocketLanding-v0``.
+
+Three layers, outer to inner:
+
+1. **Guidance (about 1 Hz).** The fuel-optimal program of :mod:`.fuel_optimal` re-solved from
+   the measured position, velocity and mass with the time-to-go of a fixed landing epoch. The
+   epoch is set once at reset: the free-final-time optimum plus ``tf_margin_s`` (the optimum
+   sits on the feasibility edge: any shortfall would leave no plan). The planner's engine is
+   ``thrust_reserve`` weaker than the real one at the top (and a little stronger at the bottom)
+   so the tracking loop and the re-plans keep authority against unmodelled thrust errors,
+   drag-model errors and the attitude lag. When a re-solve is infeasible, the epoch is pushed
+   back in steps; when none of those is feasible either, the fallback braking law flies.
+2. **Tracking (every step).** The thrust acceleration of the current plan at this instant, plus
+   PD feedback on the plan's position and velocity (the plan's own state between nodes is exact
+   for its first-order-hold model), gives the commanded thrust vector ``T_cmd``.
+3. **Attitude (every step).** The nose (body -x) is steered onto ``T_cmd`` by a PD law on the
+   body pitch/yaw axes, realised by the engine gimbal, the only torque source
+   (``M = arm |T| [0, -cos dy sin dz, sin dy]``); roll has no actuator and is left alone. The
+   throttle is ``|T_cmd|``.
+
+Terminal phase: in the last ``terminal_time_s`` of the plan (or below ``terminal_altitude_m``)
+the plan's conditioning degrades (dt -> 0), so a closed-form law takes over: the vertical
+deceleration that reaches ``touchdown_speed`` exactly at the ground, ``a = (v^2 - v_td^2)/2y``,
+and a horizontal PD law with the tilt held within ``terminal_tilt_deg``.
+
+Fallback braking law (infeasible or failed solve, out-of-envelope start): the same terminal law,
+whose thrust saturates at Tmax: it brakes as hard as the engine allows along the vertical and
+nulls the horizontal velocity, and it never raises.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from rocketland.guidance.config import STANDARD_GRAVITY, GuidanceConfig, _check_range
+from rocketland.guidance.fuel_optimal import (
+    Solution,
+    get_program,
+    solve_fuel_optimal,
+)
+from rocketland.physics.atmosphere import density as air_density
+
+EX = np.array([1.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Tuning of :class:`GfoldController` (reasons in ``docs/guidance.md``)."""
+
+    nodes: int = 20
+    """Intervals of the re-solved program (0.05-1 s each over a 20 s landing)."""
+    resolve_period_s: float = 1.0
+    """Time between re-solves."""
+    tf_margin_s: float = 0.5
+    """Landing epoch set this much later than the free-final-time optimum at reset."""
+    tf_extensions_s: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    """Time-to-go increments tried, in order, when the previous edge is no longer feasible."""
+    edge_search_step_s: float = 1.0
+    """Step of the downward walk from the previous edge to an infeasible time-to-go."""
+    edge_tolerance_s: float = 0.05
+    """Bisection tolerance on the feasibility edge at each re-solve."""
+    thrust_reserve: float = 0.05
+    """Planner's Tmax = (1 - reserve) Tmax: authority kept for feedback and thrust errors."""
+    thrust_reserve_low: float = 0.02
+    """Planner's Tmin = (1 + reserve_low) Tmin, so feedback can also ask for less thrust."""
+    max_tilt_deg: float = 20.0
+    """Thrust tilt limit of the plan (SPEC section 11)."""
+    command_tilt_deg: float = 25.0
+    """Tilt limit of the commanded thrust (plan + feedback)."""
+    glide_slope_deg: float = 5.0
+    touchdown_speed: float = 1.0
+    """Vertical speed aimed for at y = 0 (m/s); C1 allows < 2. Landing at exactly 0 would
+    never cross y = 0."""
+    position_gain: float = 0.3
+    """Tracking feedback on the plan's position (1/s^2)."""
+    velocity_gain: float = 1.0
+    """Tracking feedback on the plan's velocity (1/s)."""
+    terminal_time_s: float = 2.0
+    """The terminal law takes over when the plan has less than this left (s) ..."""
+    terminal_altitude_m: float = 15.0
+    """... or below this height (m): the last re-solves have dt -> 0 and no slack."""
+    terminal_tilt_deg: float = 5.0
+    lateral_speed_per_height: float = 0.2
+    """Plan constraint |v_h| <= k y + floor (1/s; 0 disables): 21 m/s at 100 m."""
+    lateral_speed_floor: float = 1.0
+    """m/s, the floor of that cap (the plan ends at zero horizontal speed anyway)."""
+    plan_terminal_tilt_deg: float = 2.0
+    """Plan tilt limit over the terminal phase: the plan must finish its lateral work before
+    the terminal law takes over (which may tilt terminal_tilt_deg to clean up)."""
+    tilt_ramp_deg_per_s: float = 5.0
+    """Plan tilt limit: plan_terminal_tilt_deg at the terminal switch, opening by this rate
+    with time-to-go up to max_tilt_deg (large lateral moves early, upright arrival)."""
+    terminal_deceleration: float = 2.0
+    """Deceleration (m/s^2) of the terminal descent-rate profile v = -sqrt(v_td^2 + 2 a y)."""
+    terminal_velocity_gain: float = 1.5
+    """Vertical speed loop gain (1/s) when slower than the touchdown speed."""
+    terminal_horizontal_time_s: float = 2.0
+    """Time constant of the terminal horizontal PD law (s)."""
+    min_aero_tilt_deg: float = 3.0
+    """Floor of the dynamic-pressure tilt limit of the plan (deg)."""
+    aero_compensation: bool = True
+    """Inner loop allocates the commanded force between thrust and the vehicle's own
+    aerodynamic force (the plan stays drag-free; see docs/guidance.md)."""
+    attitude_bandwidth: float = 2.0
+    """Natural frequency of the attitude PD loop (rad/s)."""
+    attitude_damping: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.nodes, int) or not 4 <= self.nodes <= 200:
+            raise ValueError(f"nodes must be an integer in [4, 200], got {self.nodes!r}")
+        _check_range("resolve_period_s", self.resolve_period_s, 0.0, 60.0, open_low=True)
+        _check_range("tf_margin_s", self.tf_margin_s, 0.0, 30.0)
+        _check_range("thrust_reserve", self.thrust_reserve, 0.0, 0.5)
+        _check_range("thrust_reserve_low", self.thrust_reserve_low, 0.0, 0.5)
+        _check_range("max_tilt_deg", self.max_tilt_deg, 0.0, 89.0)
+        _check_range("command_tilt_deg", self.command_tilt_deg, 0.0, 89.0)
+        _check_range("glide_slope_deg", self.glide_slope_deg, 0.0, 89.0)
+        _check_range("touchdown_speed", self.touchdown_speed, 0.0, 10.0, open_low=True)
+        _check_range("position_gain", self.position_gain, 0.0, 100.0)
+        _check_range("velocity_gain", self.velocity_gain, 0.0, 100.0)
+        _check_range("terminal_time_s", self.terminal_time_s, 0.0, 60.0)
+        _check_range("terminal_altitude_m", self.terminal_altitude_m, 0.0, 1000.0)
+        _check_range("terminal_tilt_deg", self.terminal_tilt_deg, 0.0, 45.0)
+        _check_range("lateral_speed_per_height", self.lateral_speed_per_height, 0.0, 100.0)
+        _check_range("lateral_speed_floor", self.lateral_speed_floor, 0.0, 100.0)
+        _check_range("plan_terminal_tilt_deg", self.plan_terminal_tilt_deg, 0.0, 45.0)
+        _check_range("tilt_ramp_deg_per_s", self.tilt_ramp_deg_per_s, 0.0, 100.0)
+        _check_range("terminal_deceleration", self.terminal_deceleration, 0.0, 20.0, open_low=True)
+        _check_range("terminal_velocity_gain", self.terminal_velocity_gain, 0.0, 100.0,
+                     open_low=True)
+        _check_range("terminal_horizontal_time_s", self.terminal_horizontal_time_s, 0.0, 100.0,
+                     open_low=True)
+        _check_range("min_aero_tilt_deg", self.min_aero_tilt_deg, 0.0, 45.0)
+        _check_range("attitude_bandwidth", self.attitude_bandwidth, 0.0, 100.0, open_low=True)
+        _check_range("attitude_damping", self.attitude_damping, 0.0, 10.0, open_low=True)
+        for ext in self.tf_extensions_s:
+            _check_range("tf_extensions_s[i]", ext, 0.0, 60.0, open_low=True)
+
+
+@dataclass(frozen=True)
+class VehicleData:
+    """What the controller needs to know about the vehicle (read from the env's config)."""
+
+    thrust_min_n: float = 250e3
+    thrust_max_n: float = 750e3
+    isp_s: float = 345.0
+    dry_mass_kg: float = 27_000.0
+    gimbal_max_rad: float = math.radians(10.0)
+    nozzle_arm_m: float = 20.0
+    radius_m: float = 1.85
+    length_m: float = 40.0
+    dt_s: float = 0.1
+    gravity: tuple[float, float, float] = (0.0, -STANDARD_GRAVITY, 0.0)
+
+    def transverse_inertia(self, mass: float) -> float:
+        r, h = self.radius_m, self.length_m
+        return mass * (3 * r * r + h * h) / 12.0
+
+    @classmethod
+    def from_env_config(cls, env_config: Any) -> VehicleData:
+        """Read the vehicle from an env config: ``vehicle`` (a ``VehicleParams``), ``dt``,
+        and the planning gravity from ``model.effective_gravity()`` when available."""
+        if env_config is None:
+            return cls()
+        if isinstance(env_config, VehicleData):
+            return env_config
+        values: dict[str, Any] = {}
+        vehicle = _get(env_config, "vehicle")
+        source = vehicle if vehicle is not None else env_config
+        names = {
+            "thrust_min_n": ("thrust_min", "thrust_min_n"),
+            "thrust_max_n": ("thrust_max", "thrust_max_n"),
+            "isp_s": ("isp", "isp_s"),
+            "dry_mass_kg": ("dry_mass", "dry_mass_kg"),
+            "nozzle_arm_m": ("nozzle_arm",),
+            "radius_m": ("radius",),
+            "length_m": ("length",),
+        }
+        for key, aliases in names.items():
+            for alias in aliases:
+                value = _get(source, alias)
+                if value is not None:
+                    values[key] = float(value)
+                    break
+        gimbal_deg = _get(source, "gimbal_max_deg")
+        if gimbal_deg is None:
+            gimbal_deg = _get(env_config, "gimbal_max_deg")
+        if gimbal_deg is not None:
+            values["gimbal_max_rad"] = math.radians(float(gimbal_deg))
+        dt = _get(env_config, "dt")
+        if dt is not None:
+            values["dt_s"] = float(dt)
+        gravity = _planning_gravity(env_config)
+        if gravity is not None:
+            values["gravity"] = tuple(float(x) for x in gravity)
+        return cls(**values)
+
+
+def _get(source: Any, name: str) -> Any:
+    if source is None:
+        return None
+    if isinstance(source, dict):
+        return source.get(name)
+    return getattr(source, name, None)
+
+
+def _planning_gravity(env_config: Any) -> np.ndarray | None:
+    """Gravity plus centrifugal acceleration at the pad, from the env's physics model."""
+    model = _get(env_config, "model")
+    if model is None:
+        builder = _get(env_config, "build_model") or _get(env_config, "rocket_model")
+        if callable(builder):
+            try:
+                model = builder()
+            except TypeError:
+                model = None
+    if model is not None and hasattr(model, "effective_gravity"):
+        g = np.asarray(model.effective_gravity(), dtype=float)
+        if g.shape == (3,) and np.all(np.isfinite(g)) and g[1] < 0:
+            return g
+    return None
+
+
+def _aero_model(env_config: Any):
+    """The env's physics model when its drag is on (for the inner loop's force allocation)."""
+    forces = _get(env_config, "forces")
+    if forces is not None and not bool(_get(forces, "drag")):
+        return None
+    builder = _get(env_config, "build_model")
+    if not callable(builder):
+        return None
+    try:
+        model = builder()
+    except TypeError:
+        return None
+    return model if hasattr(model, "aero_force_body") else None
+
+
+def nose_to_launch_body(nose: np.ndarray) -> np.ndarray:
+    """A C_ob whose nose (-x_b) points along ``nose`` (roll 0; the aerodynamics of the
+    axisymmetric body do not depend on roll)."""
+    x_b = -np.asarray(nose, dtype=float) / np.linalg.norm(nose)
+    psi = math.asin(float(np.clip(-x_b[2], -1.0, 1.0)))
+    phi = math.atan2(float(x_b[1]), float(x_b[0]))
+    return launch_to_body(np.degrees([phi, psi, 0.0]))
+
+
+def launch_to_body(euler_deg) -> np.ndarray:
+    """C_ob = L_x(gamma) L_y(psi) L_z(phi), launch -> body (SPEC section 1)."""
+    phi, psi, gamma = np.radians(np.asarray(euler_deg, dtype=float))
+    cf, sf, cp_, sp, cg, sg = (math.cos(phi), math.sin(phi), math.cos(psi), math.sin(psi),
+                               math.cos(gamma), math.sin(gamma))
+    lz = np.array([[cf, sf, 0.0], [-sf, cf, 0.0], [0.0, 0.0, 1.0]])
+    ly = np.array([[cp_, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp_]])
+    lx = np.array([[1.0, 0.0, 0.0], [0.0, cg, sg], [0.0, -sg, cg]])
+    return lx @ ly @ lz
+
+
+def limit_tilt(vector: np.ndarray, max_tilt_rad: float) -> np.ndarray:
+    """Rotate ``vector`` towards +y so its angle from the vertical is at most ``max_tilt_rad``,
+    keeping its magnitude (a downward or zero vector becomes vertical)."""
+    norm = float(np.linalg.norm(vector))
+    if norm < 1e-9:
+        return np.array([0.0, 0.0, 0.0])
+    horizontal = np.array([vector[0], 0.0, vector[2]])
+    h = float(np.linalg.norm(horizontal))
+    tilt = math.atan2(h, vector[1])
+    if tilt <= max_tilt_rad:
+        return vector
+    direction_h = horizontal / h if h > 1e-12 else np.zeros(3)
+    return norm * (math.cos(max_tilt_rad) * np.array([0.0, 1.0, 0.0])
+                   + math.sin(max_tilt_rad) * direction_h)
+
+
+class GfoldController:
+    """Model-predictive convex guidance + gimbal attitude control for ``RocketLanding-v0``.
+
+    >>> controller = GfoldController(env.unwrapped.config)       # doctest: +SKIP
+    >>> obs, info = env.reset(seed=0); controller.reset(info["state"])
+    >>> action = controller.act(info["state"])                   # np.ndarray (3,) in [-1, 1]
+
+    ``last_status`` is the status of the latest re-solve ("optimal", "infeasible", ...), or
+    "terminal" / "fallback" when those laws fly. ``phase`` is "mpc", "terminal" or "fallback".
+    """
+
+    def __init__(self, env_config: Any = None, settings: ControllerSettings | None = None,
+                 **setting_overrides: Any):
+        base = settings or ControllerSettings()
+        if setting_overrides:
+            valid = {f.name for f in fields(ControllerSettings)}
+            unknown = set(setting_overrides) - valid
+            if unknown:
+                raise ValueError(f"unknown controller setting(s) {sorted(unknown)}; "
+                                 f"allowed: {sorted(valid)}")
+            base = ControllerSettings(**{**{f.name: getattr(base, f.name)
+                                            for f in fields(ControllerSettings)},
+                                         **setting_overrides})
+        self.settings = base
+        self.vehicle = VehicleData.from_env_config(env_config)
+        v, s = self.vehicle, self.settings
+        self.planner_config = GuidanceConfig(
+            thrust_min_n=v.thrust_min_n * (1 + s.thrust_reserve_low),
+            thrust_max_n=v.thrust_max_n * (1 - s.thrust_reserve),
+            isp_s=v.isp_s,
+            dry_mass_kg=v.dry_mass_kg,
+            max_tilt_deg=s.max_tilt_deg,
+            glide_slope_deg=s.glide_slope_deg,
+            gravity=v.gravity,
+            target_velocity=(0.0, -s.touchdown_speed, 0.0),
+            nodes=s.nodes,
+            final_time_tolerance_s=0.02,
+        )
+        self.aero = _aero_model(env_config) if s.aero_compensation else None
+        self.program = get_program(s.nodes)  # built once, shared by every controller
+        self.solve_times_s: list[float] = []
+        self.reset(None)
+
+    # ---------------------------------------------------------------------------------------
+    def reset(self, initial_state: dict[str, Any] | None = None) -> None:
+        """Start a landing: the free-final-time optimum gives the first time-to-go guess."""
+        self.time = 0.0
+        self.plan: Solution | None = None
+        self.plan_start = 0.0
+        self.next_resolve = 0.0
+        self.landing_epoch = math.nan
+        self.phase = "mpc"
+        self.last_status = "not_started"
+        self.reference_plan: tuple[Solution, float] | None = None  # (plan, its start time)
+        if initial_state is None:
+            return
+        r, v, m = _translational(initial_state)
+        guess = self._free_time_guess(r, v, m)
+        if guess is None:
+            self.phase = "fallback"
+        else:
+            self.landing_epoch = guess + self.settings.tf_margin_s
+
+    def act(self, state: dict[str, Any]) -> np.ndarray:
+        """Action in [-1, 1]^3 for the env's ``info["state"]`` dict. Never raises on bad
+        guidance: infeasible or failed solves fall back to the braking law."""
+        if "time" in state:
+            self.time = float(state["time"])
+        r, v, m = _translational(state)
+        s = self.settings
+        due = self.time >= self.next_resolve - 1e-9
+        if due and self.phase == "fallback" and r[1] > s.terminal_altitude_m:
+            self.next_resolve = self.time + s.resolve_period_s
+            guess = self._free_time_guess(r, v, m)
+            if guess is not None:
+                self._replan(r, v, m, guess)
+        elif due and self.phase == "mpc" and self._time_to_go() > s.terminal_time_s + s.tf_margin_s:
+            self.next_resolve = self.time + s.resolve_period_s
+            self._replan(r, v, m, self._time_to_go() - s.tf_margin_s)
+        if self.phase == "mpc" and (self._time_to_go() < s.terminal_time_s
+                                    or r[1] < s.terminal_altitude_m):
+            self.phase = "terminal"
+        if self.phase == "mpc" and self.plan is not None:
+            thrust_cmd = self._track_plan(r, v, m)
+        else:
+            thrust_cmd = self._braking_law(r, v, m)
+            if self.phase == "terminal":
+                self.last_status = "terminal"
+        action = self._attitude_and_throttle(thrust_cmd, state, m)
+        self.time += self.vehicle.dt_s
+        return action
+
+    # the evaluation's policy interface: a callable on the state dict
+    def __call__(self, state: dict[str, Any]) -> np.ndarray:
+        return self.act(state)
+
+    # ---------------------------------------------------------------------------------------
+    def _time_to_go(self) -> float:
+        return self.landing_epoch - self.time
+
+    def _free_time_guess(self, r, v, m) -> float | None:
+        """Time-to-go of the free-final-time optimum (no MPC-only constraints), or None."""
+        try:
+            sol = solve_fuel_optimal(r, v, m, self.planner_config)
+        except ValueError:  # mass at or below dry mass: nothing to plan
+            self.last_status = "out_of_propellant"
+            return None
+        self.solve_times_s.append(sol.solve_time_s / max(sol.solves, 1))
+        self.last_status = sol.status
+        if sol.feasible and self.reference_plan is None:
+            self.reference_plan = (sol, self.time)
+        return sol.tf if sol.feasible else None
+
+    def _replan(self, r: np.ndarray, v: np.ndarray, m: float, guess: float) -> None:
+        """Re-plan from the measured state: find the shortest feasible time-to-go (the edge)
+        near ``guess``, then plan ``tf_margin_s`` beyond it. The lateral speed cap is tried
+        first and dropped if it makes the problem infeasible; with no feasible plan at all
+        the fallback braking law flies until a later re-plan succeeds."""
+        s = self.settings
+        if m <= self.planner_config.dry_mass_kg:
+            self.phase, self.last_status, self.plan = "fallback", "out_of_propellant", None
+            return
+        failed = None
+        for cap in (self._lateral_speed_cap, None):
+            edge, sol = self._find_edge(r, v, m, guess, cap)
+            if edge is None:
+                failed = sol
+                if cap is None:
+                    break
+                continue
+            time_to_go = edge + s.tf_margin_s
+            plan = self._solve(r, v, m, time_to_go, cap)
+            if not plan.feasible:  # margin beyond the edge is (almost) always feasible
+                plan, time_to_go = sol, edge
+            self.landing_epoch = self.time + time_to_go
+            self.plan, self.plan_start = plan, self.time
+            self.reference_plan = (plan, self.time)
+            self.phase, self.last_status = "mpc", plan.status
+            return
+        self.phase, self.plan = "fallback", None
+        self.last_status = failed.status if failed is not None else "infeasible"
+
+    def _solve(self, r, v, m, time_to_go: float, cap) -> Solution:
+        sol = self.program.solve(r, v, m, time_to_go, self.planner_config,
+                                 self._tilt_profile(time_to_go), cap)
+        self.solve_times_s.append(sol.solve_time_s)
+        return sol
+
+    def _find_edge(self, r, v, m, guess: float, cap) -> tuple[float | None, Solution]:
+        """Shortest feasible time-to-go, searched around ``guess`` to ``edge_tolerance_s``.
+
+        Returns (edge, its solution) or (None, the last failed solution)."""
+        s = self.settings
+        guess = max(guess, s.terminal_time_s)
+        low = high = None
+        sol = self._solve(r, v, m, guess, cap)
+        if sol.feasible:
+            high, high_sol = guess, sol
+            candidate = guess - s.edge_search_step_s
+            while candidate > 0.0:  # walk down to an infeasible time
+                trial = self._solve(r, v, m, candidate, cap)
+                if not trial.feasible:
+                    low = candidate
+                    break
+                high, high_sol = candidate, trial
+                candidate -= s.edge_search_step_s
+            if low is None:
+                low = 0.0
+        else:
+            low = guess
+            for extension in s.tf_extensions_s:  # walk up to a feasible time
+                trial = self._solve(r, v, m, guess + extension, cap)
+                if trial.feasible:
+                    high, high_sol = guess + extension, trial
+                    break
+                low, sol = guess + extension, trial
+            if high is None:
+                return None, sol
+        while high - low > s.edge_tolerance_s:
+            mid = 0.5 * (low + high)
+            trial = self._solve(r, v, m, mid, cap)
+            if trial.feasible:
+                high, high_sol = mid, trial
+            else:
+                low = mid
+        return high, high_sol
+
+    @property
+    def _lateral_speed_cap(self) -> tuple[float, float] | None:
+        """|v_h| <= k y + floor: the plan must shed its lateral speed as it comes down, so its
+        last seconds never need a large tilt (which the attitude lag and a plan on the
+        feasibility edge cannot deliver)."""
+        s = self.settings
+        if s.lateral_speed_per_height <= 0:
+            return None
+        return (s.lateral_speed_per_height, s.lateral_speed_floor)
+
+    def _tilt_profile(self, tf: float) -> np.ndarray:
+        """cos of the tilt limit per node.
+
+        - At most ``max_tilt_deg`` (20 deg).
+        - Tightened in the last seconds so the vehicle arrives upright (C1: within 10 deg).
+        - Tightened where the dynamic pressure is high: a body tilted by theta to push
+          sideways at thrust T meets a normal force of about q S C_N theta the other way, so
+          the net lateral force is (T - q S C_N) theta. The inner loop tilts further to make
+          up for it, up to ``command_tilt_deg``; the plan may then count on
+          ``command_tilt * (1 - q S C_N / T)`` only. q at each node is predicted from the
+          previous plan (the drag-free plan's speeds are upper bounds: conservative).
+        """
+        s = self.settings
+        node_times = np.linspace(0.0, tf, s.nodes + 1)
+        times_to_go = tf - node_times
+        # terminal tilt up to the terminal switch, then opening by tilt_ramp_deg_per_s
+        tilt = s.plan_terminal_tilt_deg + s.tilt_ramp_deg_per_s * np.maximum(
+            times_to_go - s.terminal_time_s, 0.0)
+        tilt = np.minimum(tilt, s.max_tilt_deg)
+        if self.aero is not None and self.reference_plan is not None:
+            tilt = np.minimum(tilt, self._aero_tilt_limit(node_times))
+        return np.cos(np.radians(tilt))
+
+    def _aero_tilt_limit(self, node_times: np.ndarray) -> np.ndarray:
+        plan, start = self.reference_plan
+        elapsed = self.time - start
+        limits = np.empty(node_times.shape)
+        slope = self.aero.aero.normal_slope * self.aero.vehicle.reference_area
+        for k, t in enumerate(node_times):
+            position, velocity = plan.state_at(elapsed + t)
+            q = 0.5 * air_density(max(float(position[1]), 0.0)) * float(velocity @ velocity)
+            usable = 1.0 - q * slope / self.planner_config.thrust_max_n
+            limits[k] = self.settings.command_tilt_deg * max(usable, 0.0)
+        return np.maximum(limits, self.settings.min_aero_tilt_deg)
+
+    def _track_plan(self, r: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
+        s = self.settings
+        tau = self.time - self.plan_start
+        r_plan, v_plan = self.plan.state_at(tau)
+        accel = (self.plan.thrust_acceleration_at(tau) + s.position_gain * (r_plan - r)
+                 + s.velocity_gain * (v_plan - v))
+        return limit_tilt(m * accel, math.radians(s.command_tilt_deg))
+
+    def _braking_law(self, r: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
+        """Terminal / fallback law: constant deceleration to the touchdown speed at y = 0,
+        horizontal PD, tilt-limited. Saturates at Tmax (hardest braking)."""
+        s = self.settings
+        g = np.asarray(self.vehicle.gravity)
+        height = max(float(r[1]), 0.05)
+        v_td = s.touchdown_speed
+        # descent-rate profile: decelerating at terminal_deceleration to reach v_td at y = 0
+        v_ref = -math.sqrt(v_td**2 + 2.0 * s.terminal_deceleration * height)
+        if v[1] < v_ref:  # faster than the profile: the constant deceleration that lands at v_td
+            a_up = (v[1] ** 2 - v_td**2) / (2.0 * height)
+        else:  # slower: speed up towards the profile (less thrust)
+            a_up = s.terminal_velocity_gain * (v_ref - v[1]) + s.terminal_deceleration
+        # horizontal: critically damped PD on position and velocity (time constant tau);
+        # a ZEM/ZEV law with a shrinking time-to-go was tried and rang against the attitude lag
+        tau = s.terminal_horizontal_time_s
+        a_h = -(2.0 / tau) * v - (1.0 / tau**2) * r
+        accel = np.array([a_h[0], a_up, a_h[2]]) - g
+        tilt = s.terminal_tilt_deg if self.phase == "terminal" else s.command_tilt_deg
+        return limit_tilt(m * accel, math.radians(tilt))
+
+    def _allocate_aero(self, force_cmd: np.ndarray, state: dict[str, Any]) -> np.ndarray:
+        """Thrust vector T such that T + A(T direction) = force_cmd, A the aerodynamic force
+        of the body pointing along T (fixed-point iteration).
+
+        Why: descending engine-first, a body tilted to push sideways meets the airflow at an
+        angle, and its normal force pushes the other way: at 25 kPa it cancels most of the
+        lateral thrust of a 20 deg tilt. Allocating the commanded force through the vehicle's
+        aerodynamic model lets the drag-free plan's accelerations be flown as planned.
+        """
+        v = np.asarray(state["velocity"], dtype=float)
+        altitude = float(state["position"][1])
+        if float(np.linalg.norm(v)) < 1.0:
+            return force_cmd
+        max_tilt = math.radians(self.settings.command_tilt_deg)
+        thrust = force_cmd.copy()
+        for _ in range(3):
+            if np.linalg.norm(thrust) < 1e-6:
+                break
+            c_ob = nose_to_launch_body(thrust)
+            aero = c_ob.T @ self.aero.aero_force_body(c_ob @ v, altitude)
+            updated = limit_tilt(force_cmd - aero, max_tilt)
+            thrust = 0.5 * (thrust + updated)  # damped: the normal force grows with the tilt
+        return thrust
+
+    def _attitude_and_throttle(self, thrust_cmd: np.ndarray, state: dict[str, Any],
+                               m: float) -> np.ndarray:
+        veh, s = self.vehicle, self.settings
+        if self.aero is not None:
+            thrust_cmd = self._allocate_aero(thrust_cmd, state)
+        command_norm = float(np.linalg.norm(thrust_cmd))
+        direction = (thrust_cmd / command_norm if command_norm > 1e-6
+                     else np.array([0.0, 1.0, 0.0]))
+        c_ob = launch_to_body(state["euler_deg"])
+        nose = -c_ob[0]  # -x_b in launch components (row 0 of C_ob is x_b in launch)
+        # Throttle: deliver the commanded *vertical* thrust along the nose as it points now
+        # (braking is the axis with no slack; the attitude loop fixes the horizontal part).
+        if nose[1] > math.cos(math.radians(s.command_tilt_deg + 5.0)) and thrust_cmd[1] > 0:
+            magnitude = thrust_cmd[1] / nose[1]
+        else:
+            magnitude = command_norm
+        magnitude = float(np.clip(magnitude, veh.thrust_min_n, veh.thrust_max_n))
+        # rotation vector taking the nose onto the commanded direction, in body axes
+        axis = np.cross(nose, direction)
+        sin_angle = float(np.linalg.norm(axis))
+        angle = math.atan2(sin_angle, float(np.dot(nose, direction)))
+        error_body = c_ob @ (axis * (angle / sin_angle)) if sin_angle > 1e-9 else np.zeros(3)
+        omega = np.asarray(state["angular_velocity"], dtype=float)
+        wn, zeta = s.attitude_bandwidth, s.attitude_damping
+        inertia = veh.transverse_inertia(m)
+        lever = veh.nozzle_arm_m * magnitude
+        sin_max = math.sin(veh.gimbal_max_rad)
+        # Cascaded form of the PD law, omega_ref = wn/(2 zeta) * error and
+        # alpha = 2 zeta wn (omega_ref - omega), with omega_ref capped so the gimbal can still
+        # stop the rotation at the target (half the torque authority: |w| <= sqrt(a_max |e|)).
+        # Without the cap, large re-plans saturate the gimbal and the nose overshoots.
+        authority = lever * sin_max / inertia
+        error_angle = float(np.linalg.norm(error_body))
+        rate_ref = (wn / (2.0 * zeta)) * error_body
+        rate_cap = math.sqrt(authority * error_angle)
+        if error_angle > 1e-9 and np.linalg.norm(rate_ref) > rate_cap:
+            rate_ref *= rate_cap / np.linalg.norm(rate_ref)
+        angular_accel = 2.0 * zeta * wn * (rate_ref - omega)
+        torque = inertia * angular_accel
+        # M = arm |T| [0, -cos dy sin dz, sin dy]  (roll, torque[0], has no actuator)
+        delta_y = math.asin(float(np.clip(torque[2] / lever, -sin_max, sin_max)))
+        delta_z = math.asin(float(np.clip(-torque[1] / (lever * math.cos(delta_y)),
+                                          -sin_max, sin_max)))
+        half_range = 0.5 * (veh.thrust_max_n - veh.thrust_min_n)
+        mid = 0.5 * (veh.thrust_max_n + veh.thrust_min_n)
+        action = np.array([(magnitude - mid) / half_range,
+                           delta_y / veh.gimbal_max_rad if veh.gimbal_max_rad > 0 else 0.0,
+                           delta_z / veh.gimbal_max_rad if veh.gimbal_max_rad > 0 else 0.0])
+        return np.clip(action, -1.0, 1.0)
+
+
+def _translational(state: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, float]:
+    r = np.asarray(state["position"], dtype=float).reshape(3)
+    v = np.asarray(state["velocity"], dtype=float).reshape(3)
+    return r, v, float(state["mass"])
