@@ -413,7 +413,7 @@ class Trainer:
             from tqdm import tqdm
 
             bar = tqdm(total=run.total_steps, initial=self.global_step, unit="step",
-                       dynamic_ncols=True, smoothing=0.05)
+                       dynamic_ncols=True, smoothing=0.05, mininterval=1.0)
         start_time, start_step = time.perf_counter(), self.global_step
         metrics: dict[str, torch.Tensor] = {}
         while self.global_step < run.total_steps:

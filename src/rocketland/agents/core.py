@@ -14,7 +14,6 @@ All actions live in [-1, 1]; the training loop rescales to the environment's bou
 from __future__ import annotations
 
 import copy
-from typing import Any
 
 import numpy as np
 import torch
@@ -349,7 +348,3 @@ def make_agent(obs_dim: int, act_dim: int, config: AgentConfig,
         return SD3Agent(obs_dim, act_dim, config, device, seed)
     raise ValueError(f"agent.algo = {config.algo!r}; must be one of ddpg, td3, sd3")
 
-
-def describe(agent: OffPolicyAgent) -> dict[str, Any]:
-    return {"algo": agent.algo, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-            "hidden_sizes": list(agent.cfg.hidden_sizes)}

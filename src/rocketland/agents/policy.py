@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -153,5 +152,3 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     except (json.JSONDecodeError, KeyError, TypeError, RuntimeError) as exc:
         raise ValueError(f"{path}: not a valid rocketland policy: {exc}") from exc
 
-
-PolicyFn = Callable[[np.ndarray], np.ndarray]

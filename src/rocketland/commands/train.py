@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 
 from rocketland.agents.config import ALGOS, config_from_dict, load_config, validate
 
@@ -72,6 +73,11 @@ def run(args: argparse.Namespace) -> int:
                                                    if v is not None})
         validate(cfg.run)
         trainer = Trainer(cfg, args.run_dir, progress=progress)
-    summary = trainer.train()
+    try:
+        summary = trainer.train()
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with: rocketland train --run-dir {args.run_dir} --resume "
+              "(from the latest checkpoint)", file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=2))
     return 0
