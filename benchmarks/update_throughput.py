@@ -168,6 +168,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--budget-s", type=float, default=75.0,
+                        help="stop after the round that crosses this many seconds (min 2 rounds)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     env_id, env = benchmark_env()
@@ -177,6 +179,9 @@ def main() -> None:
     print(f"env {env_id}: obs_dim {obs_dim}, act_dim {act_dim}; batch {BATCH}, K {K}, "
           f"width 2x{WIDTH}; torch {torch.__version__}, {args.threads} threads, "
           f"AMX-bf16 {'yes' if cpu_has_amx_bf16() else 'no'}; load {os.getloadavg()[0]:.2f}")
+    if os.getloadavg()[0] > 0.5 * len(os.sched_getaffinity(0)) and args.threads > 1:
+        print("note: other processes keep these cores busy; multi-threaded timings will be "
+              "erratic (try --threads 1)")
 
     cfg = AgentConfig(algo="sd3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH))
     sd3 = make_agent(obs_dim, act_dim, cfg, seed=0)
@@ -218,12 +223,16 @@ def main() -> None:
             fn()
     times: dict[str, list[float]] = {name: [] for name in contenders}
     start = time.perf_counter()
-    for _ in range(args.rounds):
+    rounds = 0
+    while rounds < args.rounds:
         for name, (fn, n) in contenders.items():
             t0 = time.perf_counter()
             for _ in range(n):
                 fn()
             times[name].append((time.perf_counter() - t0) / n)
+        rounds += 1
+        if rounds >= 2 and time.perf_counter() - start > args.budget_s:
+            break
     ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
     print(f"\n{'contender':40s} {'ms/update':>10s} {'updates/s':>10s} {'speed-up':>9s}")
     refs = {"SD3": "SD3 (a) authors' formulation, fp32", "TD3": "TD3 (b) Stable-Baselines3"}
@@ -232,7 +241,7 @@ def main() -> None:
         print(f"{name:40s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x")
     print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms['SD3 ours (default: bf16 targets)']:.2f}x "
           f"(target >= 4x); TD3 ours vs (b): {ms[refs['TD3']] / ms['TD3 ours']:.2f}x "
-          f"(target >= 2x); {args.rounds} rounds in {time.perf_counter() - start:.0f} s, "
+          f"(target >= 2x); {rounds} rounds in {time.perf_counter() - start:.0f} s, "
           f"load {os.getloadavg()[0]:.2f}")
 
 

@@ -87,8 +87,17 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def configure_torch(cfg: TrainConfig, device: torch.device) -> None:
-    threads = cfg.run.num_threads or len(os.sched_getaffinity(0))
+def choose_num_threads(requested: int) -> int:
+    """``requested`` if set; else the cores not already busy (1-minute load average), at least
+    one. On shared cores, OpenMP threads wait for a descheduled sibling at every op, which
+    can make an update ten times slower than with fewer threads."""
+    cores = len(os.sched_getaffinity(0))
+    if requested:
+        return requested
+    return max(1, min(cores, int(cores - os.getloadavg()[0] + 0.5)))
+
+
+def configure_torch(cfg: TrainConfig, device: torch.device, threads: int) -> None:
     torch.set_num_threads(threads)
     if cfg.run.deterministic_torch:
         if device.type == "cuda":
@@ -287,7 +296,10 @@ class Trainer:
                              "it or choose another --run-dir")
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.device = resolve_device(run.device)
-        configure_torch(cfg, self.device)
+        # a resumed run keeps its thread count: matmul results may depend on it
+        self.num_threads = (int(_checkpoint.state.get("num_threads", 0)) if _checkpoint
+                            else 0) or choose_num_threads(run.num_threads)
+        configure_torch(cfg, self.device, self.num_threads)
 
         # seeding: python and torch global RNGs (network init), numpy for everything else
         random.seed(run.seed)
@@ -368,6 +380,7 @@ class Trainer:
             "next_segment": self.segment + 1,  # a resumed run starts the next segment
             "episodes": self.episodes,
             "num_updates": self.agent.num_updates,
+            "num_threads": self.num_threads,
             "recent_success": list(self.recent_success),
             "recent_return": list(self.recent_return),
             "last_eval": self.last_eval,

@@ -101,8 +101,9 @@ class RunConfig:
                        lo=1, hi=1024)
     device: str = _f("auto", "'auto' = cuda when a GPU is present, else cpu",
                      choices=("auto", "cpu", "cuda"))
-    num_threads: int = _f(0, "torch CPU threads; 0 = all cores this process may use",
-                          lo=0, hi=1024)
+    num_threads: int = _f(
+        0, "torch CPU threads; 0 = the cores not already busy at start (kept on resume); set "
+        "it for bit-identical runs across differently loaded machines", lo=0, hi=1024)
     eval_every: int = _f(50_000, "env steps between deterministic evaluations", lo=0,
                          hi=10**12)
     eval_episodes: int = _f(10, "fixed seeded evaluation cases", lo=1, hi=10_000)
