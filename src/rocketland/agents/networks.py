@@ -105,7 +105,8 @@ def _fused_linear_relu():
 
 _FUSED = None
 _FUSED_CHECKED = False
-_FUSED_MIN_ELEMENTS = 1 << 20
+_FUSED_MIN_ELEMENTS = 1 << 18
+_ROWS_PER_CHUNK = 2048  # 2048 x 256 bf16 = 1 MiB of activations per layer
 
 
 def _linear_relu(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -134,6 +135,8 @@ def critic_on_samples(critic: Critic, next_obs: torch.Tensor, actions: torch.Ten
       one fused oneDNN matmul + bias + ReLU over the narrow (S+A)-wide input, which writes
       the output once, beats the split's three passes (1.2 ms vs 3.7 ms). The hidden
       width x width layers (the FLOPs) run as fused bf16 matmul + bias + ReLU;
+    * bf16 rows are processed in chunks of 2048 whose activations (1 MiB per layer) stay
+      in the L2 cache from layer to layer instead of round-tripping through memory;
     * the output layer is a matrix-vector product, returned in fp32.
     """
     P, B, K, A = actions.shape
@@ -144,15 +147,27 @@ def critic_on_samples(critic: Critic, next_obs: torch.Tensor, actions: torch.Ten
         h = F.linear(actions.reshape(P * B * K, A), critic.act_in.weight)
         h = h.view(P, B, K, width).add_(obs_part.view(1, B, 1, width)).relu_()
         h = h.view(P * B * K, width)
+        for layer in critic.hidden:
+            h = F.relu_(F.linear(h, layer.weight, layer.bias))
+        return (torch.mv(h, critic.out.weight[0]) + critic.out.bias).view(P, B, K)
     else:
         x = torch.cat([next_obs.to(dtype).view(1, B, 1, S).expand(P, B, K, S),
                        actions.to(dtype)], dim=-1).view(P * B * K, S + A)
         w1 = torch.cat([critic.obs_in.weight, critic.act_in.weight], dim=1).to(dtype)
-        h = _linear_relu(x, w1, critic.obs_in.bias.to(dtype))
-    for layer in critic.hidden:
-        h = _linear_relu(h, layer.weight.to(dtype), layer.bias.to(dtype))
-    q = torch.mv(h, critic.out.weight[0].to(dtype)).float() + critic.out.bias.float()
-    return q.view(P, B, K)
+        layers = [(w1, critic.obs_in.bias.to(dtype))]
+        layers += [(layer.weight.to(dtype), layer.bias.to(dtype)) for layer in critic.hidden]
+        w_out = critic.out.weight[0].to(dtype)
+        q = torch.empty(P * B * K, dtype=dtype, device=x.device)
+        # row chunks whose activations stay in the L2 cache from one layer to the next:
+        # 1.85x faster than whole-batch layers on this CPU (10 vs 18.5 ms per critic)
+        # (a GPU wants the whole batch at once)
+        rows = P * B * K if x.device.type == "cuda" else _ROWS_PER_CHUNK
+        for start in range(0, P * B * K, rows):
+            h = x[start:start + rows]
+            for w, b in layers:
+                h = _linear_relu(h, w, b)
+            torch.mv(h, w_out, out=q[start:start + rows])
+        return (q.float() + critic.out.bias.float()).view(P, B, K)
 
 
 @torch.no_grad()
