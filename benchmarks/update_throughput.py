@@ -31,6 +31,7 @@ from torch import nn
 
 from rocketland.agents import AgentConfig, ReplayBuffer, make_agent
 from rocketland.agents.networks import cpu_has_amx_bf16
+from rocketland.training import choose_num_threads
 
 BATCH, K, WIDTH = 256, 50, 256
 
@@ -166,11 +167,13 @@ def rel_error(a: torch.Tensor, b: torch.Tensor) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch threads (default: the cores not busy, as rocketland train)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--budget-s", type=float, default=75.0,
                         help="stop after the round that crosses this many seconds (min 2 rounds)")
     args = parser.parse_args()
+    args.threads = choose_num_threads(args.threads)
     torch.set_num_threads(args.threads)
     env_id, env = benchmark_env()
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
@@ -179,9 +182,9 @@ def main() -> None:
     print(f"env {env_id}: obs_dim {obs_dim}, act_dim {act_dim}; batch {BATCH}, K {K}, "
           f"width 2x{WIDTH}; torch {torch.__version__}, {args.threads} threads, "
           f"AMX-bf16 {'yes' if cpu_has_amx_bf16() else 'no'}; load {os.getloadavg()[0]:.2f}")
-    if os.getloadavg()[0] > 0.5 * len(os.sched_getaffinity(0)) and args.threads > 1:
-        print("note: other processes keep these cores busy; multi-threaded timings will be "
-              "erratic (try --threads 1)")
+    if os.getloadavg()[0] > 0.5 and args.threads > 1:
+        print("note: other processes are running; multi-threaded timings may be erratic "
+              "(try --threads 1)")
 
     cfg = AgentConfig(algo="sd3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH))
     sd3 = make_agent(obs_dim, act_dim, cfg, seed=0)
