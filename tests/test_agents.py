@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rocketland.agents import (
     AgentConfig,
@@ -67,6 +70,19 @@ def test_softmax_is_stable_for_large_beta_times_q():
     assert value.item() == pytest.approx(1e4, abs=1e-3)
     value_is = softmax_operator(q, 500.0, torch.tensor([[-1e3, 0.0, 5.0]]))
     assert torch.isfinite(value_is).all()
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1e4, 1e4), min_size=1, max_size=20),
+       st.floats(0.0, 1e3), st.booleans())
+def test_softmax_lies_between_min_and_max(values, beta, weighted):
+    q = torch.tensor([values], dtype=torch.float64)
+    log_density = torch.linspace(-3, 3, len(values), dtype=torch.float64)[None] if weighted \
+        else None
+    value = softmax_operator(q, beta, log_density).item()
+    assert math.isfinite(value)
+    assert min(values) - 1e-9 * (1 + abs(min(values))) <= value
+    assert value <= max(values) + 1e-9 * (1 + abs(max(values)))
 
 
 # --- replay buffer: time-limit truncation vs termination -----------------------------------
@@ -134,10 +150,15 @@ def _fixed_batch(seed=0, n=64):
             "terminated": (rng.random(n) < 0.1).astype(np.float32)}
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3", "sd3"])
-def test_update_lowers_td_error_on_fixed_batch(algo):
+@pytest.mark.parametrize("algo,extra", [
+    ("ddpg", {}), ("td3", {}), ("sd3", {}),
+    ("sd3", {"batched_pair_targets": False}),  # the authors' strictly sequential order
+    ("sd3", {"importance_sampling": True, "target_precision": "bf16"}),
+])
+def test_update_lowers_td_error_on_fixed_batch(algo, extra):
     cfg = AgentConfig(algo=algo, hidden_sizes=(32, 32), actor_lr=1e-3, critic_lr=1e-3,
                       target_precision="fp32")
+    cfg = dataclasses.replace(cfg, **extra)
     agent = make_agent(OBS, ACT, cfg, seed=0)
     batch = _fixed_batch()
     first = agent.update(batch)
