@@ -165,3 +165,15 @@ def test_rocket_env_trains_if_available(tmp_path):
     assert summary["global_step"] == 200
     policy = load_policy(tmp_path / "rocket")
     assert policy.act_dim == 3
+
+
+def test_fractional_update_ratio_spreads_updates_evenly():
+    from rocketland.training import updates_due
+
+    # integer ratios: exactly u * n per vector step from learning_starts on
+    assert [updates_due(2, 16, g, 8) for g in (8, 16, 24, 32)] == [0, 16, 16, 16]
+    # a quarter update per env step with 8 envs: 2 per vector step; with 1 env: every 4th step
+    assert [updates_due(0.25, 0, g, 8) for g in range(8, 48, 8)] == [2, 2, 2, 2, 2]
+    assert [updates_due(0.25, 0, g, 1) for g in range(1, 9)] == [0, 0, 1, 0, 0, 0, 1, 0]
+    total = sum(updates_due(0.3, 100, g, 4) for g in range(4, 1004, 4))
+    assert total == int(0.3 * (1000 - 100 + 4))  # floor(u (g - ls + n)) at the last step

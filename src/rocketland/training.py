@@ -33,6 +33,7 @@ from __future__ import annotations
 import collections
 import hashlib
 import json
+import math
 import os
 import random
 import shutil
@@ -103,6 +104,17 @@ def configure_torch(cfg: TrainConfig, device: torch.device, threads: int) -> Non
         if device.type == "cuda":
             os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
         torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def updates_due(updates_per_step: float, learning_starts: int, global_step: int, n: int) -> int:
+    """Gradient updates owed after a vector step of ``n`` env steps that ended at
+    ``global_step``: ``floor(u (g - ls + n))`` updates are due in total by step ``g`` once
+    ``g >= ls``, so a fractional ratio spreads evenly and needs no saved state to resume
+    (an integer ratio gives exactly ``u n`` per vector step)."""
+    def total(g: int) -> int:
+        return int(math.floor(updates_per_step * (g - learning_starts + n) + 1e-9)) if g >= learning_starts else 0
+
+    return total(global_step) - total(global_step - n)
 
 
 def segment_seed(seed: int, segment: int) -> int:
@@ -457,9 +469,9 @@ class Trainer:
                                  float(np.mean(self.recent_success)))
                 self.ep_return[i], self.ep_length[i] = 0.0, 0
             # 4. learn
-            if self.global_step >= agent_cfg.learning_starts:
-                for _ in range(agent_cfg.updates_per_step * n):
-                    metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng))
+            for _ in range(updates_due(agent_cfg.updates_per_step, agent_cfg.learning_starts,
+                                       self.global_step, n)):
+                metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng))
             # 5. log, evaluate, checkpoint
             if self.global_step % run.log_every < n and metrics:
                 for tag, value in metrics.items():

@@ -65,9 +65,10 @@ class AgentConfig:
     learning_starts: int = _f(
         10_000, "uniform-random warm-up steps before learning, as in TD3/SD3 code",
         lo=0, hi=100_000_000)
-    updates_per_step: int = _f(
-        1, "gradient updates per environment step (per vector step: times num_envs)",
-        lo=1, hi=1000)
+    updates_per_step: float = _f(
+        1.0, "gradient updates per environment step (a vector step of N envs gets N times "
+        "that); fractions such as 0.25 spread updates evenly over env steps",
+        lo=0.001, hi=1000.0)
     policy_delay: int = _f(
         2, "TD3 only: actor and targets updated every 2nd critic update (Fujimoto et al.); "
         "DDPG and SD3 always use 1", lo=1, hi=100)
