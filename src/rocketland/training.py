@@ -37,7 +37,6 @@ import math
 import os
 import random
 import shutil
-import tempfile
 import time
 import zipfile
 from dataclasses import dataclass
@@ -51,12 +50,8 @@ import torch
 from rocketland.agents.buffer import ReplayBuffer
 from rocketland.agents.config import TrainConfig, config_from_dict
 from rocketland.agents.core import OffPolicyAgent, make_agent
-from rocketland.agents.policy import (
-    atomic_save_safetensors,
-    atomic_write_bytes,
-    load_safetensors,
-    save_policy,
-)
+from rocketland.agents.policy import atomic_save_safetensors, load_safetensors, save_policy
+from rocketland.io import atomic_write, atomic_write_bytes
 
 CHECKPOINT_FORMAT = "rocketland-checkpoint/1"
 SUCCESS_WINDOW = 100  # episodes in the rolling success rate
@@ -229,17 +224,7 @@ def _sha256(path: Path) -> str:
 
 
 def _atomic_save_npz(arrays: dict[str, np.ndarray], path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
