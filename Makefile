@@ -28,6 +28,9 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/physics_throughput.py
+	$(BIN)/python benchmarks/env_throughput.py
+	$(BIN)/python benchmarks/update_throughput.py
+	$(BIN)/python benchmarks/guidance_solve.py
 
 clean-venv:
 	rm -rf $(VENV)
