@@ -82,9 +82,9 @@ class ControllerSettings:
     """Tracking feedback on the plan's velocity (1/s)."""
     terminal_time_s: float = 2.0
     """The terminal law takes over when the plan has less than this left (s) ..."""
-    terminal_altitude_m: float = 15.0
+    terminal_altitude_m: float = 30.0
     """... or below this height (m): the last re-solves have dt -> 0 and no slack."""
-    terminal_tilt_deg: float = 5.0
+    terminal_tilt_deg: float = 10.0
     lateral_speed_per_height: float = 0.2
     """Plan constraint |v_h| <= k y + floor (1/s; 0 disables): 21 m/s at 100 m."""
     lateral_speed_floor: float = 1.0
@@ -99,13 +99,24 @@ class ControllerSettings:
     """Deceleration (m/s^2) of the terminal descent-rate profile v = -sqrt(v_td^2 + 2 a y)."""
     terminal_velocity_gain: float = 1.5
     """Vertical speed loop gain (1/s) when slower than the touchdown speed."""
-    terminal_horizontal_time_s: float = 2.0
-    """Time constant of the terminal horizontal PD law (s)."""
+    terminal_lateral_position_gain: float = 0.15
+    """Terminal horizontal PD law: position gain (1/s^2) ..."""
+    terminal_lateral_velocity_gain: float = 1.0
+    """... and velocity gain (1/s): damping ratio 1.3, so the ~1 s lag of the attitude loop
+    does not make it ring (touchdown needs horizontal speed < 1 m/s more than precision)."""
+    state_tilt_shaping: bool = False
+    """Tighten the plan's tilt where the vehicle will be low or in high dynamic pressure
+    (below). Off by default: measured worse on the development seeds (docs/guidance.md)."""
+    low_tilt_deg: float = 3.0
+    tilt_per_metre_deg: float = 0.15
+    """Plan tilt limit low_tilt_deg + tilt_per_metre_deg * height (6 deg at 20 m, 18 deg at
+    100 m), height predicted along the previous plan."""
     min_aero_tilt_deg: float = 3.0
     """Floor of the dynamic-pressure tilt limit of the plan (deg)."""
-    aero_compensation: bool = True
+    aero_compensation: bool = False
     """Inner loop allocates the commanded force between thrust and the vehicle's own
-    aerodynamic force (the plan stays drag-free; see docs/guidance.md)."""
+    aerodynamic force (the plan stays drag-free). Off by default: measured worse on the
+    development seeds (docs/guidance.md)."""
     attitude_bandwidth: float = 2.0
     """Natural frequency of the attitude PD loop (rad/s)."""
     attitude_damping: float = 0.9
@@ -133,8 +144,12 @@ class ControllerSettings:
         _check_range("terminal_deceleration", self.terminal_deceleration, 0.0, 20.0, open_low=True)
         _check_range("terminal_velocity_gain", self.terminal_velocity_gain, 0.0, 100.0,
                      open_low=True)
-        _check_range("terminal_horizontal_time_s", self.terminal_horizontal_time_s, 0.0, 100.0,
-                     open_low=True)
+        _check_range("terminal_lateral_position_gain", self.terminal_lateral_position_gain,
+                     0.0, 100.0)
+        _check_range("terminal_lateral_velocity_gain", self.terminal_lateral_velocity_gain,
+                     0.0, 100.0)
+        _check_range("low_tilt_deg", self.low_tilt_deg, 0.0, 45.0)
+        _check_range("tilt_per_metre_deg", self.tilt_per_metre_deg, 0.0, 10.0)
         _check_range("min_aero_tilt_deg", self.min_aero_tilt_deg, 0.0, 45.0)
         _check_range("attitude_bandwidth", self.attitude_bandwidth, 0.0, 100.0, open_low=True)
         _check_range("attitude_damping", self.attitude_damping, 0.0, 10.0, open_low=True)
@@ -263,9 +278,11 @@ def launch_to_body(euler_deg) -> np.ndarray:
 
 def limit_tilt(vector: np.ndarray, max_tilt_rad: float) -> np.ndarray:
     """Rotate ``vector`` towards +y so its angle from the vertical is at most ``max_tilt_rad``,
-    keeping its magnitude (a downward or zero vector becomes vertical)."""
+    keeping its magnitude (a vector with no upward part becomes zero)."""
     norm = float(np.linalg.norm(vector))
-    if norm < 1e-9:
+    if norm < 1e-9 or vector[1] <= 0.0:
+        # nothing to push, or a push downwards the engine cannot give: upright, zero
+        # (the throttle then clamps to minimum thrust)
         return np.array([0.0, 0.0, 0.0])
     horizontal = np.array([vector[0], 0.0, vector[2]])
     h = float(np.linalg.norm(horizontal))
@@ -331,6 +348,9 @@ class GfoldController:
         self.phase = "mpc"
         self.last_status = "not_started"
         self.reference_plan: tuple[Solution, float] | None = None  # (plan, its start time)
+        self._shaped_tilt = True
+        # (time, constraint tier or -1 for none, time-to-go, status) of each re-plan
+        self.replan_log: list[tuple[float, int, float, str]] = []
         if initial_state is None:
             return
         r, v, m = _translational(initial_state)
@@ -400,12 +420,14 @@ class GfoldController:
             self.phase, self.last_status, self.plan = "fallback", "out_of_propellant", None
             return
         failed = None
-        for cap in (self._lateral_speed_cap, None):
+        # constraint tiers, strictest first: the MPC-only shaping constraints (lateral speed
+        # cap, state-dependent tilt limits) are preferences and are dropped before giving up
+        tiers = ((self._lateral_speed_cap, True), (None, True), (None, False))
+        for tier, (cap, shaped) in enumerate(tiers):
+            self._shaped_tilt = shaped
             edge, sol = self._find_edge(r, v, m, guess, cap)
             if edge is None:
                 failed = sol
-                if cap is None:
-                    break
                 continue
             time_to_go = edge + s.tf_margin_s
             plan = self._solve(r, v, m, time_to_go, cap)
@@ -414,10 +436,12 @@ class GfoldController:
             self.landing_epoch = self.time + time_to_go
             self.plan, self.plan_start = plan, self.time
             self.reference_plan = (plan, self.time)
+            self.replan_log.append((self.time, tier, time_to_go, plan.status))
             self.phase, self.last_status = "mpc", plan.status
             return
         self.phase, self.plan = "fallback", None
         self.last_status = failed.status if failed is not None else "infeasible"
+        self.replan_log.append((self.time, -1, math.nan, self.last_status))
 
     def _solve(self, r, v, m, time_to_go: float, cap) -> Solution:
         sol = self.program.solve(r, v, m, time_to_go, self.planner_config,
@@ -493,21 +517,30 @@ class GfoldController:
         tilt = s.plan_terminal_tilt_deg + s.tilt_ramp_deg_per_s * np.maximum(
             times_to_go - s.terminal_time_s, 0.0)
         tilt = np.minimum(tilt, s.max_tilt_deg)
-        if self.aero is not None and self.reference_plan is not None:
-            tilt = np.minimum(tilt, self._aero_tilt_limit(node_times))
+        if self.reference_plan is not None and self._shaped_tilt and s.state_tilt_shaping:
+            tilt = np.minimum(tilt, self._predicted_state_tilt_limit(node_times))
         return np.cos(np.radians(tilt))
 
-    def _aero_tilt_limit(self, node_times: np.ndarray) -> np.ndarray:
+    def _predicted_state_tilt_limit(self, node_times: np.ndarray) -> np.ndarray:
+        """Tilt limits that depend on where the vehicle will be, predicted along the previous
+        plan: ``low_tilt_deg + tilt_per_metre * height`` (lateral work is done high up: near
+        the ground the attitude lag makes large tilts ring), and the dynamic-pressure limit."""
+        s = self.settings
         plan, start = self.reference_plan
         elapsed = self.time - start
         limits = np.empty(node_times.shape)
-        slope = self.aero.aero.normal_slope * self.aero.vehicle.reference_area
+        slope = (self.aero.aero.normal_slope * self.aero.vehicle.reference_area
+                 if self.aero is not None else 0.0)
         for k, t in enumerate(node_times):
             position, velocity = plan.state_at(elapsed + t)
-            q = 0.5 * air_density(max(float(position[1]), 0.0)) * float(velocity @ velocity)
-            usable = 1.0 - q * slope / self.planner_config.thrust_max_n
-            limits[k] = self.settings.command_tilt_deg * max(usable, 0.0)
-        return np.maximum(limits, self.settings.min_aero_tilt_deg)
+            height = max(float(position[1]), 0.0)
+            limit = s.low_tilt_deg + s.tilt_per_metre_deg * height
+            if slope > 0.0:
+                q = 0.5 * air_density(height) * float(velocity @ velocity)
+                usable = 1.0 - q * slope / self.planner_config.thrust_max_n
+                limit = min(limit, max(s.command_tilt_deg * usable, s.min_aero_tilt_deg))
+            limits[k] = limit
+        return limits
 
     def _track_plan(self, r: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
         s = self.settings
@@ -518,24 +551,36 @@ class GfoldController:
         return limit_tilt(m * accel, math.radians(s.command_tilt_deg))
 
     def _braking_law(self, r: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
-        """Terminal / fallback law: constant deceleration to the touchdown speed at y = 0,
-        horizontal PD, tilt-limited. Saturates at Tmax (hardest braking)."""
+        """Terminal and fallback law (closed form, no solver).
+
+        Vertical: track the descent-rate profile ``v_ref(y) = -sqrt(v_td^2 + 2 a_t y)``
+        (``a_t`` = ``terminal_deceleration``) with gain ``terminal_velocity_gain``, and never
+        brake less than the constant deceleration that reaches ``v_td`` exactly at y = 0,
+        ``(v^2 - v_td^2) / 2y``. Horizontal: over-damped PD on position and velocity over the
+        pad. The tilt is
+        limited to ``min(terminal_tilt_deg, 3 deg + 0.3 deg/m * y)`` in the terminal phase (upright
+        at touchdown; C1 allows 10 deg) and to ``command_tilt_deg`` as a fallback. The thrust
+        saturates at Tmax: as a fallback it is the hardest braking the engine allows.
+        """
         s = self.settings
         g = np.asarray(self.vehicle.gravity)
         height = max(float(r[1]), 0.05)
         v_td = s.touchdown_speed
-        # descent-rate profile: decelerating at terminal_deceleration to reach v_td at y = 0
         v_ref = -math.sqrt(v_td**2 + 2.0 * s.terminal_deceleration * height)
-        if v[1] < v_ref:  # faster than the profile: the constant deceleration that lands at v_td
-            a_up = (v[1] ** 2 - v_td**2) / (2.0 * height)
-        else:  # slower: speed up towards the profile (less thrust)
-            a_up = s.terminal_velocity_gain * (v_ref - v[1]) + s.terminal_deceleration
-        # horizontal: critically damped PD on position and velocity (time constant tau);
-        # a ZEM/ZEV law with a shrinking time-to-go was tried and rang against the attitude lag
-        tau = s.terminal_horizontal_time_s
-        a_h = -(2.0 / tau) * v - (1.0 / tau**2) * r
+        a_up = s.terminal_velocity_gain * (v_ref - v[1]) + s.terminal_deceleration
+        if v[1] < -v_td:  # never less than what lands at v_td
+            a_up = max(a_up, (v[1] ** 2 - v_td**2) / (2.0 * height))
+        # horizontal: a ZEM/ZEV law with a shrinking time-to-go was tried and rang against
+        # the attitude lag; an over-damped PD with fixed gains does not
+        # position feedback fades out over the last 10 m: at touchdown only the horizontal
+        # speed matters (C1: < 1 m/s), a metre of position does not
+        position_gain = s.terminal_lateral_position_gain * min(1.0, height / 10.0)
+        a_h = -s.terminal_lateral_velocity_gain * v - position_gain * r
         accel = np.array([a_h[0], a_up, a_h[2]]) - g
-        tilt = s.terminal_tilt_deg if self.phase == "terminal" else s.command_tilt_deg
+        if self.phase == "terminal":
+            tilt = min(s.terminal_tilt_deg, 3.0 + 0.3 * height)
+        else:
+            tilt = s.command_tilt_deg
         return limit_tilt(m * accel, math.radians(tilt))
 
     def _allocate_aero(self, force_cmd: np.ndarray, state: dict[str, Any]) -> np.ndarray:
