@@ -1,32 +1,34 @@
 """G-FOLD-style model-predictive guidance with an attitude inner loop: a controller a GNC
 engineer would fly in ``RocketLanding-v0``.
 
-Three layers, outer to inner:
+Three layers, outer to inner (reasons and measurements in ``docs/guidance.md``):
 
-1. **Guidance (about 1 Hz).** The fuel-optimal program of :mod:`.fuel_optimal` re-solved from
-   the measured position, velocity and mass with the time-to-go of a fixed landing epoch. The
-   epoch is set once at reset: the free-final-time optimum plus ``tf_margin_s`` (the optimum
-   sits on the feasibility edge: any shortfall would leave no plan). The planner's engine is
-   ``thrust_reserve`` weaker than the real one at the top (and a little stronger at the bottom)
-   so the tracking loop and the re-plans keep authority against unmodelled thrust errors,
-   drag-model errors and the attitude lag. When a re-solve is infeasible, the epoch is pushed
-   back in steps; when none of those is feasible either, the fallback braking law flies.
-2. **Tracking (every step).** The thrust acceleration of the current plan at this instant, plus
-   PD feedback on the plan's position and velocity (the plan's own state between nodes is exact
-   for its first-order-hold model), gives the commanded thrust vector ``T_cmd``.
-3. **Attitude (every step).** The nose (body -x) is steered onto ``T_cmd`` by a PD law on the
-   body pitch/yaw axes, realised by the engine gimbal, the only torque source
-   (``M = arm |T| [0, -cos dy sin dz, sin dy]``); roll has no actuator and is left alone. The
-   throttle is ``|T_cmd|``.
+1. **Guidance (1 Hz).** The fuel-optimal program of :mod:`.fuel_optimal` re-solved from the
+   measured position, velocity and mass. Each re-plan finds the shortest feasible time-to-go
+   (the feasibility edge, by bisection around the previous one) and plans ``tf_margin_s``
+   beyond it: the fuel optimum sits on that edge, where any disturbance leaves no plan, and
+   drag keeps moving the edge as the vehicle falls slower than the drag-free model says. The
+   planner's engine is ``thrust_reserve`` weaker than the real one at the top (and
+   ``thrust_reserve_low`` stronger at the bottom) so the tracking loop keeps authority. Two
+   MPC-only shaping constraints, both tried first and dropped if they make the problem
+   infeasible: the tilt limit closes towards ``plan_terminal_tilt_deg`` over the last seconds,
+   and the horizontal speed is capped by ``k y + floor``.
+2. **Tracking (every step).** The plan's thrust acceleration at this instant plus PD feedback
+   on the plan's position and velocity gives the commanded thrust vector.
+3. **Attitude (every step).** The nose (body -x) is steered onto the commanded thrust by a
+   rate-limited PD law on the body pitch/yaw axes, realised by the engine gimbal, the only
+   torque source (``M = arm |T| [0, -cos dy sin dz, sin dy]``); roll has no actuator and is
+   left alone. The throttle delivers the commanded vertical thrust along the current nose.
 
-Terminal phase: in the last ``terminal_time_s`` of the plan (or below ``terminal_altitude_m``)
-the plan's conditioning degrades (dt -> 0), so a closed-form law takes over: the vertical
-deceleration that reaches ``touchdown_speed`` exactly at the ground, ``a = (v^2 - v_td^2)/2y``,
-and a horizontal PD law with the tilt held within ``terminal_tilt_deg``.
+Terminal phase (below ``terminal_altitude_m`` or with less than ``terminal_time_s`` of plan):
+a closed-form law, no solver: track the descent-rate profile ``-sqrt(v_td^2 + 2 a_t y)``
+(never braking less than the constant deceleration that lands at ``touchdown_speed``) and an
+over-damped horizontal PD law, tilt within ``min(terminal_tilt_deg, 3 + 0.3 y)`` degrees.
 
-Fallback braking law (infeasible or failed solve, out-of-envelope start): the same terminal law,
-whose thrust saturates at Tmax: it brakes as hard as the engine allows along the vertical and
-nulls the horizontal velocity, and it never raises.
+Fallback braking law (no feasible plan: infeasible start, out of envelope, solver failure):
+the same law with the tilt limit ``command_tilt_deg``; it saturates at Tmax, so it brakes as
+hard as the engine allows. A re-plan is tried every second. Nothing here raises on bad
+guidance; ``last_status`` says what happened.
 """
 
 from __future__ import annotations

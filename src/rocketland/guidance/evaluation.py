@@ -34,7 +34,10 @@ class LandingResult:
     optimal_propellant_kg: float
     fuel_ratio: float
     fallback_steps: int
-    resolves: int
+    solves: int
+    """Convex programs solved during the landing."""
+    replans: int
+    """Re-plans (each an edge search of several solves)."""
     wall_time_s: float
 
 
@@ -103,7 +106,8 @@ def fly(env, controller: GfoldController, seed: int | None = None,
         optimal_propellant_kg=optimum,
         fuel_ratio=used / optimum if np.isfinite(optimum) else math.nan,
         fallback_steps=fallback_steps,
-        resolves=len(controller.solve_times_s) - solves_before,
+        solves=len(controller.solve_times_s) - solves_before,
+        replans=len(controller.replan_log),
         wall_time_s=time.perf_counter() - t0,
     )
     return result, trace
