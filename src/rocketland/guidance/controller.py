@@ -86,6 +86,10 @@ class ControllerSettings:
     """The terminal law takes over when the plan has less than this left (s) ..."""
     terminal_altitude_m: float = 30.0
     """... or below this height (m): the last re-solves have dt -> 0 and no slack."""
+    terminal_rescue_altitude_m: float = 60.0
+    """Below this height, a vehicle descending slower than the terminal profile (a plan
+    hovering to fix its lateral position, where re-plans with large tilts ring against the
+    attitude lag) is handed to the terminal law too."""
     terminal_tilt_deg: float = 10.0
     lateral_speed_per_height: float = 0.2
     """Plan constraint |v_h| <= k y + floor (1/s; 0 disables): 21 m/s at 100 m."""
@@ -94,6 +98,8 @@ class ControllerSettings:
     plan_terminal_tilt_deg: float = 2.0
     """Plan tilt limit over the terminal phase: the plan must finish its lateral work before
     the terminal law takes over (which may tilt terminal_tilt_deg to clean up)."""
+    plan_close_time_s: float = 2.0
+    """The plan's tilt is held at plan_terminal_tilt_deg over its last plan_close_time_s."""
     tilt_ramp_deg_per_s: float = 5.0
     """Plan tilt limit: plan_terminal_tilt_deg at the terminal switch, opening by this rate
     with time-to-go up to max_tilt_deg (large lateral moves early, upright arrival)."""
@@ -101,7 +107,7 @@ class ControllerSettings:
     """Deceleration (m/s^2) of the terminal descent-rate profile v = -sqrt(v_td^2 + 2 a y)."""
     terminal_velocity_gain: float = 1.5
     """Vertical speed loop gain (1/s) when slower than the touchdown speed."""
-    terminal_lateral_position_gain: float = 0.15
+    terminal_lateral_position_gain: float = 0.25
     """Terminal horizontal PD law: position gain (1/s^2) ..."""
     terminal_lateral_velocity_gain: float = 1.0
     """... and velocity gain (1/s): damping ratio 1.3, so the ~1 s lag of the attitude loop
@@ -138,10 +144,12 @@ class ControllerSettings:
         _check_range("velocity_gain", self.velocity_gain, 0.0, 100.0)
         _check_range("terminal_time_s", self.terminal_time_s, 0.0, 60.0)
         _check_range("terminal_altitude_m", self.terminal_altitude_m, 0.0, 1000.0)
+        _check_range("terminal_rescue_altitude_m", self.terminal_rescue_altitude_m, 0.0, 1000.0)
         _check_range("terminal_tilt_deg", self.terminal_tilt_deg, 0.0, 45.0)
         _check_range("lateral_speed_per_height", self.lateral_speed_per_height, 0.0, 100.0)
         _check_range("lateral_speed_floor", self.lateral_speed_floor, 0.0, 100.0)
         _check_range("plan_terminal_tilt_deg", self.plan_terminal_tilt_deg, 0.0, 45.0)
+        _check_range("plan_close_time_s", self.plan_close_time_s, 0.0, 60.0)
         _check_range("tilt_ramp_deg_per_s", self.tilt_ramp_deg_per_s, 0.0, 100.0)
         _check_range("terminal_deceleration", self.terminal_deceleration, 0.0, 20.0, open_low=True)
         _check_range("terminal_velocity_gain", self.terminal_velocity_gain, 0.0, 100.0,
@@ -379,7 +387,9 @@ class GfoldController:
             self.next_resolve = self.time + s.resolve_period_s
             self._replan(r, v, m, self._time_to_go() - s.tf_margin_s)
         if self.phase == "mpc" and (self._time_to_go() < s.terminal_time_s
-                                    or r[1] < s.terminal_altitude_m):
+                                    or r[1] < s.terminal_altitude_m
+                                    or (r[1] < s.terminal_rescue_altitude_m
+                                        and v[1] > self._descent_profile(r[1]))):
             self.phase = "terminal"
         if self.phase == "mpc" and self.plan is not None:
             thrust_cmd = self._track_plan(r, v, m)
@@ -517,7 +527,7 @@ class GfoldController:
         times_to_go = tf - node_times
         # terminal tilt up to the terminal switch, then opening by tilt_ramp_deg_per_s
         tilt = s.plan_terminal_tilt_deg + s.tilt_ramp_deg_per_s * np.maximum(
-            times_to_go - s.terminal_time_s, 0.0)
+            times_to_go - s.plan_close_time_s, 0.0)
         tilt = np.minimum(tilt, s.max_tilt_deg)
         if self.reference_plan is not None and self._shaped_tilt and s.state_tilt_shaping:
             tilt = np.minimum(tilt, self._predicted_state_tilt_limit(node_times))
@@ -552,6 +562,11 @@ class GfoldController:
                  + s.velocity_gain * (v_plan - v))
         return limit_tilt(m * accel, math.radians(s.command_tilt_deg))
 
+    def _descent_profile(self, height: float) -> float:
+        """Terminal descent-rate profile v_ref(y) = -sqrt(v_td^2 + 2 a_t y) (m/s, negative)."""
+        s = self.settings
+        return -math.sqrt(s.touchdown_speed**2 + 2.0 * s.terminal_deceleration * max(height, 0.0))
+
     def _braking_law(self, r: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
         """Terminal and fallback law (closed form, no solver).
 
@@ -568,7 +583,7 @@ class GfoldController:
         g = np.asarray(self.vehicle.gravity)
         height = max(float(r[1]), 0.05)
         v_td = s.touchdown_speed
-        v_ref = -math.sqrt(v_td**2 + 2.0 * s.terminal_deceleration * height)
+        v_ref = self._descent_profile(height)
         a_up = s.terminal_velocity_gain * (v_ref - v[1]) + s.terminal_deceleration
         if v[1] < -v_td:  # never less than what lands at v_td
             a_up = max(a_up, (v[1] ** 2 - v_td**2) / (2.0 * height))
