@@ -157,3 +157,19 @@ def test_drag_free_flat_earth_landing_uses_near_optimal_propellant():
     assert result.success, result
     assert result.optimal_propellant_kg == pytest.approx(optimum_for(state, None), rel=1e-3)
     assert 1.0 <= result.fuel_ratio < 1.08, result
+
+
+@pytest.mark.slow
+def test_hundred_seeded_table2_landings():
+    """The measured evaluation (docs/guidance.md section 4): env seeds 0-99, full 6-DOF env.
+
+    Targets of the task: >= 99 C1 landings, median propellant <= 1.10x the per-case optimum,
+    median re-solve <= 20 ms. The mean landing error target (< 0.5 m) is not met (about
+    0.8 m measured); the bound here guards against regressions from that."""
+    from rocketland.guidance.evaluation import evaluate_gfold
+
+    summary, _, solve_times = evaluate_gfold(cases=100, seed=0)
+    assert summary["success_c1"] >= 99, summary
+    assert summary["median_fuel_ratio"] <= 1.10, summary
+    assert summary["mean_landing_error_m"] < 1.0, summary
+    assert float(np.median(solve_times)) < 0.020

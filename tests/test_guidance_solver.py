@@ -181,3 +181,18 @@ def test_bad_state_names_the_field():
         solve_fuel_optimal((0.0, 2500.0), NOMINAL_VELOCITY, NOMINAL_MASS)
     with pytest.raises(ValueError, match="v0"):
         solve_fuel_optimal(NOMINAL_POSITION, (0.0, math.nan, 0.0), NOMINAL_MASS)
+
+
+def test_config_from_env_config_reads_vehicle_and_planning_gravity():
+    from rocketland.envs import LandingConfig
+
+    env_config = LandingConfig.from_kwargs(dry_mass=26_000.0)
+    config = GuidanceConfig.from_env_config(env_config, max_tilt_deg=15.0)
+    assert config.dry_mass_kg == 26_000.0
+    assert config.thrust_min_n == env_config.vehicle.thrust_min
+    assert config.thrust_max_n == env_config.vehicle.thrust_max
+    assert config.isp_s == env_config.vehicle.isp
+    assert config.max_tilt_deg == 15.0
+    np.testing.assert_allclose(config.gravity, env_config.build_model().effective_gravity())
+    # a plain mapping works too (no model to ask: default gravity)
+    assert GuidanceConfig.from_env_config({"thrust_min": 200e3}).thrust_min_n == 200e3

@@ -106,6 +106,8 @@ class GuidanceConfig:
 
         ``env_config`` may be a mapping or an object with attributes. Names are looked up under
         a few spellings (the env owns them); anything not found keeps this class's default.
+        The gravity is the env's gravity plus centrifugal acceleration at the pad when the
+        config can build its physics model (``build_model()``).
         """
         aliases = {
             "thrust_min_n": ("thrust_min_n", "thrust_min", "tmin", "T_min", "t_min"),
@@ -118,8 +120,27 @@ class GuidanceConfig:
             found = _lookup(env_config, names)
             if found is not None:
                 values[field_name] = float(found)
+        gravity = _planning_gravity(env_config)
+        if gravity is not None:
+            values["gravity"] = gravity
         values.update(overrides)
         return cls(**values)
+
+
+def _planning_gravity(env_config: Any) -> tuple[float, float, float] | None:
+    """Gravity plus centrifugal acceleration at the pad from the env's physics model
+    (``env_config.build_model().effective_gravity()``), or None when not available."""
+    builder = None if isinstance(env_config, dict) else getattr(env_config, "build_model", None)
+    if not callable(builder):
+        return None
+    try:
+        model = builder()
+        g = np.asarray(model.effective_gravity(), dtype=float)
+    except (TypeError, AttributeError, ValueError):
+        return None
+    if g.shape != (3,) or not np.all(np.isfinite(g)) or g[1] >= 0:
+        return None
+    return tuple(float(x) for x in g)
 
 
 def _lookup(source: Any, names: tuple[str, ...]) -> Any:

@@ -110,7 +110,7 @@ class ControllerSettings:
     terminal_lateral_position_gain: float = 0.25
     """Terminal horizontal PD law: position gain (1/s^2) ..."""
     terminal_lateral_velocity_gain: float = 1.0
-    """... and velocity gain (1/s): damping ratio 1.3, so the ~1 s lag of the attitude loop
+    """... and velocity gain (1/s): damping ratio 1.0, so the ~1 s lag of the attitude loop
     does not make it ring (touchdown needs horizontal speed < 1 m/s more than precision)."""
     state_tilt_shaping: bool = False
     """Tighten the plan's tilt where the vehicle will be low or in high dynamic pressure
