@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import os
 import statistics
 import time
@@ -191,8 +192,12 @@ def main() -> None:
     sd3_fp32 = make_agent(obs_dim, act_dim, AgentConfig(
         algo="sd3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH), target_precision="fp32"),
         seed=0)
-    td3 = make_agent(obs_dim, act_dim, AgentConfig(algo="td3", batch_size=BATCH,
-                                                   hidden_sizes=(WIDTH, WIDTH)), seed=0)
+    td3_cfg = AgentConfig(algo="td3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH))
+    td3 = make_agent(obs_dim, act_dim, td3_cfg, seed=0)
+    td3_fp32 = make_agent(obs_dim, act_dim, dataclasses.replace(td3_cfg, target_precision="fp32"),
+                          seed=0)
+    td3_autograd = make_agent(obs_dim, act_dim, dataclasses.replace(
+        td3_cfg, target_precision="fp32", fused_update=False), seed=0)
     authors = AuthorsSD3(obs_dim, act_dim, cfg)
     sb3 = make_sb3_td3(env, buf)
 
@@ -213,13 +218,26 @@ def main() -> None:
           f"{rel_error(y_bf16, y_authors):.1e} (required < 1e-2); median per-target "
           f"relative error bf16 {float(((y_bf16 - y_authors).abs() / y_authors.abs()).median()):.1e}")
 
+    # TD3: the bf16 bootstrap target against fp32, on identical networks and noise
+    state, dtype = td3.noise_gen.get_state(), td3.target_dtype
+    y_td3 = td3.target_values(b)
+    td3.noise_gen.set_state(state)
+    td3.target_dtype = torch.float32
+    y_td3_fp32 = td3.target_values(b)
+    td3.target_dtype = dtype
+    print(f"TD3 target, ours {str(dtype)[6:]} vs fp32 (max |dy| / max |y|): "
+          f"{rel_error(y_td3, y_td3_fp32):.1e} (required < 1e-2)")
+
     contenders = {
         "SD3 (a) authors' formulation, fp32": (lambda: authors.train(
             sd3.batch_to_tensors(buf.sample(BATCH, rng))), 6),
         "SD3 ours (default: bf16 targets)": (lambda: sd3.update(buf.sample(BATCH, rng)), 20),
         "SD3 ours, fp32 targets": (lambda: sd3_fp32.update(buf.sample(BATCH, rng)), 10),
         "TD3 (b) Stable-Baselines3": (lambda: sb3.train(gradient_steps=1, batch_size=BATCH), 60),
-        "TD3 ours": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours (default: fused, bf16 targets)": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours, fused, fp32 targets": (lambda: td3_fp32.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours, autograd, fp32 targets": (
+            lambda: td3_autograd.update(buf.sample(BATCH, rng)), 60),
     }
     for fn, _ in contenders.values():  # warm-up: allocations, oneDNN primitive caches
         for _ in range(3):
@@ -237,13 +255,14 @@ def main() -> None:
         if rounds >= 2 and time.perf_counter() - start > args.budget_s:
             break
     ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
-    print(f"\n{'contender':40s} {'ms/update':>10s} {'updates/s':>10s} {'speed-up':>9s}")
+    print(f"\n{'contender':42s} {'ms/update':>10s} {'updates/s':>10s} {'speed-up':>9s}")
     refs = {"SD3": "SD3 (a) authors' formulation, fp32", "TD3": "TD3 (b) Stable-Baselines3"}
     for name, value in ms.items():
         ratio = ms[refs[name[:3]]] / value
-        print(f"{name:40s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x")
+        print(f"{name:42s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x")
     print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms['SD3 ours (default: bf16 targets)']:.2f}x "
-          f"(target >= 4x); TD3 ours vs (b): {ms[refs['TD3']] / ms['TD3 ours']:.2f}x "
+          f"(target >= 4x); TD3 ours vs (b): "
+          f"{ms[refs['TD3']] / ms['TD3 ours (default: fused, bf16 targets)']:.2f}x "
           f"(target >= 2x); {rounds} rounds in {time.perf_counter() - start:.0f} s, "
           f"load {os.getloadavg()[0]:.2f}")
 

@@ -83,8 +83,13 @@ class AgentConfig:
         "the start of the update (pair 2 then sees target critic 1 one soft update older); "
         "false = the authors' strictly sequential order")
     target_precision: str = _f(
-        "auto", "SD3 no-grad target: 'auto' = bf16 where the CPU has AMX-bf16 or on CUDA, "
+        "auto", "no-grad target networks (SD3's K-sample softmax target, TD3/DDPG's "
+        "bootstrap target): 'auto' = bf16 where the CPU has AMX-bf16 or on CUDA, "
         "else fp32", choices=("auto", "bf16", "fp32"))
+    fused_update: bool = _f(
+        True, "DDPG/TD3: hand-written forward/backward (no autograd) on the critics stacked "
+        "into batched matmuls, flat parameters, one fused Adam and one Polyak op per network "
+        "group; false = the plain autograd update (same arithmetic up to rounding)")
     max_grad_norm: float = _f(
         0.0, "gradient-norm clipping, 0 = off (none of DDPG/TD3/SD3 clip)", lo=0.0, hi=1e9)
 

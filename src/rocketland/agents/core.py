@@ -20,7 +20,16 @@ import torch
 import torch.nn.functional as F
 
 from rocketland.agents.config import AgentConfig
-from rocketland.agents.networks import Actor, Critic, min_critic_on_samples, resolve_target_dtype
+from rocketland.agents.networks import (
+    Actor,
+    Critic,
+    FlatActor,
+    FlatAdam,
+    FlatParams,
+    StackedCritics,
+    min_critic_on_samples,
+    resolve_target_dtype,
+)
 from rocketland.agents.softmax import gaussian_log_density, softmax_operator
 
 
@@ -36,6 +45,10 @@ def _adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
 def polyak_update(target: torch.nn.Module, online: torch.nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau online, in one foreach call."""
     torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+
+
+def _fused_update_available() -> bool:
+    return hasattr(torch, "_fused_adam_") and hasattr(torch.ops.aten, "threshold_backward")
 
 
 class OffPolicyAgent:
@@ -123,14 +136,17 @@ class OffPolicyAgent:
         out: dict[str, torch.Tensor] = {}
         for name, module in self.modules().items():
             for key, value in module.state_dict().items():
-                out[f"{name}.{key}"] = value.detach().cpu().contiguous()
+                out[f"{name}.{key}"] = value.detach().cpu().clone()
         for name, opt in self.optimizers().items():
             for idx, state in opt.state_dict()["state"].items():
                 for key, value in state.items():
-                    out[f"optim.{name}.{idx}.{key}"] = torch.as_tensor(value).cpu().contiguous()
+                    out[f"optim.{name}.{idx}.{key}"] = torch.as_tensor(value).cpu().clone()
         out["rng.noise_gen"] = self.noise_gen.get_state().cpu()
         out["counters.num_updates"] = torch.tensor([self.num_updates], dtype=torch.int64)
         return out
+
+    def _after_load(self) -> None:
+        """Hook: re-bind flat optimiser state after ``optimizer.load_state_dict``."""
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
         try:
@@ -149,6 +165,7 @@ class OffPolicyAgent:
                                      "param_groups": opt.state_dict()["param_groups"]})
             self.noise_gen.set_state(tensors["rng.noise_gen"])
             self.num_updates = int(tensors["counters.num_updates"][0])
+            self._after_load()
         except (KeyError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint weights do not match this agent: {exc}") from exc
 
@@ -176,22 +193,108 @@ class TD3Agent(OffPolicyAgent):
         self.critic_params = [p for c in self.critics for p in c.parameters()]
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr, self.device)
         self.critic_opt = _adam(self.critic_params, config.critic_lr, self.device)
+        self.target_dtype = resolve_target_dtype(config.target_precision, self.device)
+        self.fused = config.fused_update and _fused_update_available()
+        if self.fused:
+            self._setup_fused()
+
+    # --- the hand-written update (docs/agents.md, Speed) -----------------------------------
+    def _setup_fused(self) -> None:
+        """Re-home all weights into flat buffers (modules, state_dict keys and optimiser
+        indices unchanged) and build the batched forward/backward functions on them."""
+        n_actor, n_critic = len(self.cfg.hidden_sizes), len(self.cfg.hidden_sizes) - 1
+        self.flat_actor = FlatParams([self.actor])
+        self.flat_actor_target = FlatParams([self.actor_target], with_grad=False)
+        self.flat_critics = FlatParams(self.critics)
+        self.flat_critic_targets = FlatParams(self.critic_targets, with_grad=False)
+        self.actor_fn = FlatActor(self.flat_actor, n_actor)
+        self.actor_target_fn = FlatActor(self.flat_actor_target, n_actor)
+        self.critics_fn = StackedCritics(self.flat_critics, n_critic)
+        self.critic_targets_fn = StackedCritics(self.flat_critic_targets, n_critic)
+        self.flat_actor_opt = FlatAdam(self.actor_opt, [self.flat_actor])
+        self.flat_critic_opt = FlatAdam(self.critic_opt, [self.flat_critics])
+
+    def _after_load(self) -> None:
+        if self.fused:
+            self.flat_actor_opt.adopt_state()
+            self.flat_critic_opt.adopt_state()
+
+    def _clip(self, nets: list[torch.nn.Module]) -> None:
+        if self.cfg.max_grad_norm > 0:
+            for net in nets:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), self.cfg.max_grad_norm)
 
     @torch.no_grad()
-    def target_values(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
-        next_action = self.actor_target(b["next_obs"])
+    def _target_fused(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        """target_values on the flat weights: the wide layers of the target actor and of
+        the stacked target critics in ``target_dtype``, the same noise draws."""
+        next_obs, dtype = b["next_obs"], self.target_dtype
+        next_action, _ = self.actor_target_fn.forward(next_obs, dtype)
         if self.target_noise > 0:
             noise = torch.randn(next_action.shape, generator=self.noise_gen,
                                 device=self.device) * self.target_noise
             noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-            next_action = (next_action + noise).clamp(-1.0, 1.0)
-        next_q = self.critic_targets[0](b["next_obs"], next_action)
-        for target in self.critic_targets[1:]:
-            next_q = torch.minimum(next_q, target(b["next_obs"], next_action))
+            next_action = (next_action + noise).clamp_(-1.0, 1.0)
+        next_q, _ = self.critic_targets_fn.forward(next_obs, next_action, dtype=dtype)
+        next_q = next_q.amin(0) if self.n_critics > 1 else next_q[0]
+        return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
+
+    @torch.no_grad()
+    def _update_fused(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The autograd update below, with the gradients written out by hand:
+        L_c = sum_j mean((Q_j - y)^2) gives dL/dQ_j = 2 (Q_j - y) / B; L_a = -mean(Q_1(s, pi(s)))
+        gives dL/dQ_1 = -1 / B, back through critic 1 to the action (no critic weight
+        gradients), then through the actor."""
+        obs, actions = b["obs"], b["actions"]
+        batch = obs.shape[0]
+        self.num_updates += 1
+        target = self._target_fused(b)
+        q, acts = self.critics_fn.forward(obs, actions)  # [n_critics, B]
+        diff = q - target
+        self.critics_fn.backward_weights(diff * (2.0 / batch), obs, actions, acts)
+        self._clip(self.critics)
+        self.flat_critic_opt.step()
+        losses = diff.square().mean(1)
+        metrics = {"losses/qf1_loss": losses[0], "losses/qf1_values": q[0].mean()}
+        if self.n_critics > 1:
+            metrics["losses/qf2_loss"] = losses[1]
+        if self.num_updates % self.policy_delay == 0:
+            first = slice(0, 1)
+            action, actor_acts = self.actor_fn.forward(obs)
+            q_pi, critic_acts = self.critics_fn.forward(obs, action, first)
+            d_q = torch.full((1, 1), -1.0 / batch, device=self.device)
+            d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]
+            self.actor_fn.backward_weights(d_action, action, actor_acts)
+            self._clip([self.actor])
+            self.flat_actor_opt.step()
+            self.flat_critic_targets.lerp_from(self.flat_critics, self.cfg.tau)
+            self.flat_actor_target.lerp_from(self.flat_actor, self.cfg.tau)
+            metrics["losses/actor_loss"] = -q_pi.mean()
+        return metrics
+
+    @torch.no_grad()
+    def target_values(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        """y = r + gamma (1 - d) min_j Q'_j(s', clip(pi'(s') + clip(eps))), the target networks
+        evaluated in ``target_dtype`` (bf16 autocast where chosen; the result is fp32)."""
+        if self.fused:
+            return self._target_fused(b)
+        low = self.target_dtype != torch.float32
+        with torch.autocast(self.device.type, dtype=self.target_dtype, enabled=low):
+            next_action = self.actor_target(b["next_obs"]).float()
+            if self.target_noise > 0:
+                noise = torch.randn(next_action.shape, generator=self.noise_gen,
+                                    device=self.device) * self.target_noise
+                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+                next_action = (next_action + noise).clamp(-1.0, 1.0)
+            next_q = self.critic_targets[0](b["next_obs"], next_action).float()
+            for target in self.critic_targets[1:]:
+                next_q = torch.minimum(next_q, target(b["next_obs"], next_action).float())
         return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         b = self.batch_to_tensors(batch)
+        if self.fused:
+            return self._update_fused(b)
         self.num_updates += 1
         target = self.target_values(b)
         current = [critic(b["obs"], b["actions"]) for critic in self.critics]
@@ -220,7 +323,9 @@ class TD3Agent(OffPolicyAgent):
         return {"actor": self.actor_opt, "critic": self.critic_opt}
 
     def policy_modules(self) -> dict[str, torch.nn.Module]:
-        return {"actor": self.actor}
+        # a copy: with the fused update the weights are views of one flat buffer, and
+        # safetensors refuses tensors that share memory
+        return {"actor": copy.deepcopy(self.actor) if self.fused else self.actor}
 
 
 class SD3Agent(OffPolicyAgent):

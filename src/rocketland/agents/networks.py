@@ -178,3 +178,261 @@ def min_critic_on_samples(critics: Sequence[Critic], next_obs: torch.Tensor,
     for critic in critics[1:]:
         q = torch.minimum(q, critic_on_samples(critic, next_obs, actions, dtype))
     return q
+
+
+# ---------------------------------------------------------------------------------------
+# flat parameter storage and the hand-written TD3 update (see docs/agents.md, Speed)
+
+class FlatParams:
+    """The parameters of ``n`` identically shaped modules re-homed into one flat buffer.
+
+    Each module keeps its own ``nn.Parameter`` objects (so ``state_dict`` keys, optimiser
+    indices and policy files are unchanged); their ``.data`` become views of ``flat``. The
+    layout is parameter-major: for each parameter name, the ``n`` modules' tensors lie next
+    to each other, so ``stacked(name)`` is an ``[n, *shape]`` view and one ``bmm`` serves all
+    ``n`` critics. ``grad`` is a flat buffer of the same layout (the ``.grad`` of each
+    parameter is a view of it); Polyak averaging and Adam then run as one op per group.
+    """
+
+    def __init__(self, modules: Sequence[nn.Module], with_grad: bool = True):
+        self.modules = list(modules)
+        self.n = len(self.modules)
+        names = [name for name, _ in self.modules[0].named_parameters()]
+        per_module = [dict(m.named_parameters()) for m in self.modules]
+        ref = per_module[0]
+        total = self.n * sum(p.numel() for p in ref.values())
+        first = ref[names[0]]
+        self.flat = torch.empty(total, dtype=first.dtype, device=first.device)
+        self.grad = torch.zeros_like(self.flat) if with_grad else None
+        self._stacked: dict[str, torch.Tensor] = {}
+        self._casts: dict[torch.dtype, list] = {}
+        self._stacked_grad: dict[str, torch.Tensor] = {}
+        self.views: dict[nn.Parameter, tuple[int, int]] = {}  # param -> (offset, numel)
+        offset = 0
+        with torch.no_grad():
+            for name in names:
+                shape, numel = ref[name].shape, ref[name].numel()
+                span = slice(offset, offset + self.n * numel)
+                self._stacked[name] = self.flat[span].view(self.n, *shape)
+                if with_grad:
+                    self._stacked_grad[name] = self.grad[span].view(self.n, *shape)
+                for i, params in enumerate(per_module):
+                    p = params[name]
+                    if p.shape != shape:
+                        raise ValueError(f"FlatParams: {name} shapes differ")
+                    self._stacked[name][i].copy_(p)
+                    p.data = self._stacked[name][i]
+                    if with_grad:
+                        p.grad = self._stacked_grad[name][i]
+                    self.views[p] = (offset + i * numel, numel)
+                offset += self.n * numel
+
+    def stacked(self, name: str) -> torch.Tensor:
+        return self._stacked[name]
+
+    def cast(self, dtype: torch.dtype):
+        """``stacked``-like accessor for a copy of the weights in ``dtype``. The copy is kept
+        and refreshed (one op, no allocation) only when the weights changed since: tensor
+        version counters (shared by views) see every in-place write, Polyak or load."""
+        if dtype == self.flat.dtype:
+            return self.stacked
+        cache = self._casts.get(dtype)
+        if cache is None:
+            buf = torch.empty(self.flat.shape, dtype=dtype, device=self.flat.device)
+            spans = {name: (t.storage_offset() - self.flat.storage_offset(), t.shape)
+                     for name, t in self._stacked.items()}
+            views = {name: buf[off:off + shape.numel()].view(shape)
+                     for name, (off, shape) in spans.items()}
+            cache = self._casts[dtype] = [buf, views, -1]
+        buf, views, version = cache
+        if version != self.flat._version:
+            buf.copy_(self.flat)
+            cache[2] = self.flat._version
+        return views.__getitem__
+
+    def stacked_grad(self, name: str) -> torch.Tensor:
+        return self._stacked_grad[name]
+
+    @torch.no_grad()
+    def lerp_from(self, online: FlatParams, tau: float) -> None:
+        """Polyak: self <- (1 - tau) self + tau online, one op for the whole group."""
+        self.flat.lerp_(online.flat, tau)
+
+
+class FlatAdam:
+    """Steps a ``torch.optim.Adam`` whose parameters live in :class:`FlatParams` groups with
+    one fused kernel call per group instead of one per parameter.
+
+    The optimiser's per-parameter state (``step``, ``exp_avg``, ``exp_avg_sq``) is installed
+    eagerly as views of flat buffers, so ``optimizer.state_dict()`` keeps torch's layout;
+    after ``optimizer.load_state_dict`` call :meth:`adopt_state` to copy it back in.
+    The arithmetic is that of ``Adam(fused=True)`` (elementwise, so grouping does not
+    change it)."""
+
+    def __init__(self, optimizer: torch.optim.Optimizer, groups: Sequence[FlatParams]):
+        self.optimizer, self.groups = optimizer, list(groups)
+        params = [p for g in optimizer.param_groups for p in g["params"]]
+        owned = {p for grp in self.groups for p in grp.views}
+        if len(optimizer.param_groups) != 1 or set(params) != owned:
+            raise ValueError("FlatAdam: the optimiser must hold exactly the grouped params")
+        self.exp_avg = [torch.zeros_like(g.flat) for g in self.groups]
+        self.exp_avg_sq = [torch.zeros_like(g.flat) for g in self.groups]
+        # fused Adam keeps one float32 step per parameter; all of them move together
+        self.steps = torch.zeros(len(params), dtype=torch.float32, device=self.groups[0].flat.device)
+        self._install()
+
+    def _install(self) -> None:
+        opt = self.optimizer
+        idx = {p: i for i, p in enumerate(opt.param_groups[0]["params"])}
+        for grp, m, v in zip(self.groups, self.exp_avg, self.exp_avg_sq, strict=True):
+            for p, (off, numel) in grp.views.items():
+                opt.state[p] = {"step": self.steps[idx[p]],
+                                "exp_avg": m[off:off + numel].view_as(p),
+                                "exp_avg_sq": v[off:off + numel].view_as(p)}
+
+    @torch.no_grad()
+    def adopt_state(self) -> None:
+        """Copy the optimiser's (just loaded) state into the flat buffers and re-install the
+        views; parameters without state start fresh, as torch's Adam would."""
+        opt = self.optimizer
+        params = opt.param_groups[0]["params"]
+        loaded = {p: dict(opt.state[p]) for p in params if p in opt.state and opt.state[p]}
+        for grp, m, v in zip(self.groups, self.exp_avg, self.exp_avg_sq, strict=True):
+            for p, (off, numel) in grp.views.items():
+                st = loaded.get(p)
+                m[off:off + numel].copy_(st["exp_avg"].reshape(-1) if st else 0.0)
+                v[off:off + numel].copy_(st["exp_avg_sq"].reshape(-1) if st else 0.0)
+        for i, p in enumerate(params):
+            st = loaded.get(p)
+            self.steps[i] = float(st["step"]) if st else 0.0
+        if len(set(self.steps.tolist())) > 1:
+            raise ValueError("FlatAdam: parameters with different step counts")
+        opt.state.clear()
+        self._install()
+
+    @torch.no_grad()
+    def step(self) -> None:
+        hp = self.optimizer.param_groups[0]
+        beta1, beta2 = hp["betas"]
+        self.steps.add_(1)
+        torch._fused_adam_([g.flat for g in self.groups], [g.grad for g in self.groups],
+                           self.exp_avg, self.exp_avg_sq, [],
+                           [self.steps[:1]] * len(self.groups), amsgrad=hp["amsgrad"],
+                           lr=hp["lr"], beta1=beta1, beta2=beta2,
+                           weight_decay=hp["weight_decay"], eps=hp["eps"],
+                           maximize=hp["maximize"], grad_scale=None, found_inf=None)
+
+
+def _mlp_layers(prefix_hidden: str, n_hidden: int) -> list[tuple[str, str]]:
+    return [(f"{prefix_hidden}.{i}.weight", f"{prefix_hidden}.{i}.bias") for i in range(n_hidden)]
+
+
+class StackedCritics:
+    """Forward and hand-written backward of ``n`` critics stored in one :class:`FlatParams`,
+    all evaluated on the same (obs, act) batch with batched matmuls. No autograd: the
+    gradients are fp32 and equal to autograd's up to rounding (tested)."""
+
+    def __init__(self, params: FlatParams, n_hidden: int):
+        self.p = params
+        self.n_hidden = n_hidden
+        self.hidden = _mlp_layers("hidden", n_hidden)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, members: slice = slice(None),
+                dtype: torch.dtype = torch.float32):
+        """Q [n, B] (fp32) and the post-ReLU activations [n, B, H] of every hidden layer;
+        ``dtype`` other than fp32 = a no-grad evaluation with weights and inputs cast."""
+        st = self.p.stacked
+        w_obs, w_act = st("obs_in.weight")[members], st("act_in.weight")[members]
+        n, width, B = w_obs.shape[0], w_obs.shape[1], obs.shape[0]
+        # the narrow first layer of all members as one 2-D product on [s, a]: [B, n * H],
+        # viewed as [n, B, H] (strided; bmm takes it as is)
+        w1 = torch.cat([w_obs, w_act], dim=2).view(n * width, -1)
+        x = torch.addmm(st("obs_in.bias")[members].reshape(-1), torch.cat([obs, act], dim=1),
+                        w1.t()).relu_().view(B, n, width).transpose(0, 1)
+        acts = [x]
+        if dtype != x.dtype:
+            # the narrow first layer (K = obs/act dims) stays fp32: AMX gains nothing there
+            # and a cast of its inputs costs more than it saves; the wide layers run in dtype
+            # (on a contiguous [n, B, H] copy: bf16 bmm is ~30% slower on the strided view)
+            st, x = self.p.cast(dtype), x.to(dtype, memory_format=torch.contiguous_format)
+        for w_name, b_name in self.hidden:
+            x = torch.baddbmm(st(b_name)[members].unsqueeze(1), x,
+                              st(w_name)[members].transpose(1, 2)).relu_()
+            acts.append(x)
+        w_out, b_out = st("out.weight")[members], st("out.bias")[members]  # [n,1,H], [n,1]
+        q = torch.empty((n, B), dtype=x.dtype, device=x.device)
+        for i in range(n):  # matrix-vector products (a bmm with one output column is slow)
+            torch.addmv(b_out[i], x[i], w_out[i, 0], out=q[i])
+        return q.float(), acts
+
+    def backward_weights(self, dq: torch.Tensor, obs: torch.Tensor, act: torch.Tensor,
+                         acts: list[torch.Tensor]) -> None:
+        """Write dL/dtheta into the flat gradient buffer, given dL/dQ [n, B] (all members)."""
+        st, gr = self.p.stacked, self.p.stacked_grad
+        n, B = dq.shape
+        x, g_out = acts[-1], gr("out.weight")
+        for i in range(n):
+            torch.mv(x[i].t(), dq[i], out=g_out[i, 0])
+        torch.sum(dq, 1, keepdim=True, out=gr("out.bias"))
+        dx = dq.unsqueeze(2) * st("out.weight")  # [n, B, H]
+        for layer in range(self.n_hidden - 1, -1, -1):
+            w_name, b_name = self.hidden[layer]
+            dz = torch.ops.aten.threshold_backward(dx, acts[layer + 1], 0)
+            torch.bmm(dz.transpose(1, 2), acts[layer], out=gr(w_name))
+            torch.sum(dz, 1, out=gr(b_name))
+            dx = torch.bmm(dz, st(w_name))
+        dz = torch.ops.aten.threshold_backward(dx, acts[0], 0)
+        g_obs, g_act = gr("obs_in.weight"), gr("act_in.weight")
+        obs_act, S = torch.cat([obs, act], dim=1), obs.shape[1]
+        for i in range(n):  # [H, S + A] per member, split into the two stored parts
+            g1 = torch.mm(dz[i].t(), obs_act)
+            g_obs[i].copy_(g1[:, :S])
+            g_act[i].copy_(g1[:, S:])
+        torch.sum(dz, 1, out=gr("obs_in.bias"))
+
+    def backward_action(self, dq: torch.Tensor, acts: list[torch.Tensor],
+                        members: slice = slice(None)) -> torch.Tensor:
+        """dL/da [n, B, A] given dL/dQ [n, B] (or [n, 1] to broadcast), no weight gradients."""
+        st = self.p.stacked
+        dx = dq.unsqueeze(2) * st("out.weight")[members]
+        for layer in range(self.n_hidden - 1, -1, -1):
+            dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 1]),
+                                                   acts[layer + 1], 0)
+            dx = torch.bmm(dz, st(self.hidden[layer][0])[members])
+        dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[0]), acts[0], 0)
+        return torch.bmm(dz, st("act_in.weight")[members])
+
+
+class FlatActor:
+    """Forward and hand-written backward of one :class:`Actor` in a :class:`FlatParams`."""
+
+    def __init__(self, params: FlatParams, n_hidden: int):
+        self.p = params
+        self.n_hidden = n_hidden
+        self.layers = _mlp_layers("hidden", n_hidden) + [("out.weight", "out.bias")]
+
+    def forward(self, obs: torch.Tensor, dtype: torch.dtype = torch.float32):
+        """Action (fp32) and the layer inputs; ``dtype`` other than fp32 = the hidden layers
+        of a no-grad evaluation in that dtype, the output layer and tanh in fp32."""
+        st = self.p.stacked
+        x, acts = obs, [obs]
+        for i, (w_name, b_name) in enumerate(self.layers[:-1]):
+            x = torch.addmm(st(b_name)[0], x, st(w_name)[0].t()).relu_()
+            acts.append(x)
+            if i == 0 and dtype != x.dtype:  # the narrow input layer stays fp32
+                st, x = self.p.cast(dtype), x.to(dtype)
+        st = self.p.stacked
+        action = torch.addmm(st("out.bias")[0], x.float(), st("out.weight")[0].t()).tanh_()
+        return action, acts
+
+    def backward_weights(self, d_action: torch.Tensor, action: torch.Tensor,
+                         acts: list[torch.Tensor]) -> None:
+        st, gr = self.p.stacked, self.p.stacked_grad
+        dz = torch.ops.aten.tanh_backward(d_action, action)
+        for layer in range(len(self.layers) - 1, -1, -1):
+            w_name, b_name = self.layers[layer]
+            torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
+            torch.sum(dz, 0, out=gr(b_name)[0])
+            if layer > 0:
+                dz = torch.ops.aten.threshold_backward(torch.mm(dz, st(w_name)[0]),
+                                                       acts[layer], 0)

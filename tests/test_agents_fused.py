@@ -1,0 +1,124 @@
+"""The hand-written (fused) DDPG/TD3 update against the autograd one, and its state."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from rocketland.agents import AgentConfig, load_policy, make_agent, save_policy
+from rocketland.agents.policy import atomic_save_safetensors, load_safetensors
+
+torch.set_num_threads(1)
+
+OBS, ACT = 7, 3
+
+
+def _batches(n, size=48, seed=0):
+    rng = np.random.default_rng(seed)
+    return [{"obs": rng.normal(size=(size, OBS)).astype(np.float32),
+             "actions": rng.uniform(-1, 1, (size, ACT)).astype(np.float32),
+             "rewards": rng.normal(size=size).astype(np.float32),
+             "next_obs": rng.normal(size=(size, OBS)).astype(np.float32),
+             "terminated": (rng.random(size) < 0.1).astype(np.float32)} for _ in range(n)]
+
+
+def _config(algo, **extra):
+    cfg = AgentConfig(algo=algo, hidden_sizes=(32, 24, 16), actor_lr=1e-3, critic_lr=1e-3,
+                      target_precision="fp32")
+    return dataclasses.replace(cfg, **extra)
+
+
+def _assert_states_close(a, b, rtol=1e-4, atol=1e-6):
+    sa, sb = a.state_tensors(), b.state_tensors()
+    assert sa.keys() == sb.keys()
+    for key in sa:
+        torch.testing.assert_close(sa[key].float(), sb[key].float(), rtol=rtol, atol=atol,
+                                   msg=key)
+
+
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+@pytest.mark.parametrize("max_grad_norm", [0.0, 0.1])
+def test_fused_update_equals_autograd_update(algo, max_grad_norm):
+    fused = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm), seed=3)
+    plain = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm,
+                                         fused_update=False), seed=3)
+    assert fused.fused and not plain.fused
+    for batch in _batches(12):  # even: TD3's delayed actor step and Polyak included
+        m_fused, m_plain = fused.update(batch), plain.update(batch)
+    assert m_fused.keys() == m_plain.keys()
+    for key in m_fused:
+        torch.testing.assert_close(m_fused[key], m_plain[key], rtol=1e-4, atol=1e-6)
+    _assert_states_close(fused, plain)
+
+
+def test_fused_state_roundtrips_exactly_through_safetensors(tmp_path):
+    cfg = _config("td3", target_precision="auto")
+    a = make_agent(OBS, ACT, cfg, seed=0)
+    batches = _batches(10, seed=1)
+    for batch in batches[:5]:
+        a.update(batch)
+    # the weights are views of one flat buffer: saving must not trip safetensors' check
+    atomic_save_safetensors(a.state_tensors(), tmp_path / "agent.safetensors")
+    b = make_agent(OBS, ACT, cfg, seed=99)
+    b.load_state_tensors(load_safetensors(tmp_path / "agent.safetensors"))
+    for batch in batches[5:]:
+        ma, mb = a.update(batch), b.update(batch)
+        for key in ma:
+            assert torch.equal(ma[key], mb[key]), key
+    sa, sb = a.state_tensors(), b.state_tensors()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_fused_and_autograd_checkpoints_are_interchangeable():
+    fused = make_agent(OBS, ACT, _config("td3"), seed=0)
+    batches = _batches(8, seed=2)
+    for batch in batches[:4]:
+        fused.update(batch)
+    plain = make_agent(OBS, ACT, _config("td3", fused_update=False), seed=5)
+    plain.load_state_tensors(fused.state_tensors())
+    back = make_agent(OBS, ACT, _config("td3"), seed=6)
+    back.load_state_tensors(plain.state_tensors())
+    for batch in batches[4:]:
+        fused.update(batch)
+        plain.update(batch)
+        back.update(batch)
+    _assert_states_close(fused, plain)
+    _assert_states_close(fused, back)
+
+
+def test_load_of_fresh_state_resets_adam_moments():
+    a = make_agent(OBS, ACT, _config("td3"), seed=0)
+    fresh = a.state_tensors()
+    for batch in _batches(4):
+        a.update(batch)
+    a.load_state_tensors(fresh)
+    b = make_agent(OBS, ACT, _config("td3"), seed=0)
+    sa, sb = a.state_tensors(), b.state_tensors()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_td3_bf16_target_within_one_percent_of_fp32():
+    a = make_agent(OBS, ACT, dataclasses.replace(_config("td3"), target_precision="bf16",
+                                                 hidden_sizes=(256, 256)), seed=0)
+    b = a.batch_to_tensors(_batches(1, size=256)[0])
+    state = a.noise_gen.get_state()
+    y_bf16 = a.target_values(b)
+    a.noise_gen.set_state(state)
+    a.target_dtype = torch.float32
+    y_fp32 = a.target_values(b)
+    assert float((y_bf16 - y_fp32).abs().max() / y_fp32.abs().max()) < 1e-2
+
+
+def test_fused_policy_file_roundtrip(tmp_path):
+    agent = make_agent(OBS, ACT, _config("td3"), seed=0)
+    for batch in _batches(2):
+        agent.update(batch)
+    low, high = -np.ones(ACT), np.ones(ACT)
+    save_policy(agent, tmp_path, env_id="X-v0", env_kwargs={}, action_low=low,
+                action_high=high)
+    obs = np.random.default_rng(0).normal(size=(6, OBS)).astype(np.float32)
+    np.testing.assert_allclose(load_policy(tmp_path)(obs), agent.act(obs), rtol=1e-6,
+                               atol=1e-6)
