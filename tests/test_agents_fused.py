@@ -39,12 +39,15 @@ def _assert_states_close(a, b, rtol=1e-4, atol=1e-6):
                                    msg=key)
 
 
-@pytest.mark.parametrize("algo", ["td3", "ddpg"])
-@pytest.mark.parametrize("max_grad_norm", [0.0, 0.1])
-def test_fused_update_equals_autograd_update(algo, max_grad_norm):
-    fused = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm), seed=3)
+@pytest.mark.parametrize("algo,max_grad_norm,hidden", [
+    ("td3", 0.0, (32, 24, 16)), ("td3", 0.1, (32, 24, 16)), ("ddpg", 0.0, (32, 24, 16)),
+    ("ddpg", 0.1, (32, 24, 16)), ("td3", 0.0, (16,)), ("td3", 0.0, (64, 64)),
+])
+def test_fused_update_equals_autograd_update(algo, max_grad_norm, hidden):
+    fused = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm,
+                                         hidden_sizes=hidden), seed=3)
     plain = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm,
-                                         fused_update=False), seed=3)
+                                         hidden_sizes=hidden, fused_update=False), seed=3)
     assert fused.fused and not plain.fused
     for batch in _batches(12):  # even: TD3's delayed actor step and Polyak included
         m_fused, m_plain = fused.update(batch), plain.update(batch)
