@@ -584,7 +584,11 @@ class GfoldController:
         height = max(float(r[1]), 0.05)
         v_td = s.touchdown_speed
         v_ref = self._descent_profile(height)
-        a_up = s.terminal_velocity_gain * (v_ref - v[1]) + s.terminal_deceleration
+        # the profile's own deceleration as feedforward, faded out over the last 3 m: with it
+        # a few percent of excess thrust balance the velocity error at v = 0 and the vehicle
+        # hovers just above the pad
+        a_up = (s.terminal_velocity_gain * (v_ref - v[1])
+                + s.terminal_deceleration * min(1.0, height / 3.0))
         if v[1] < -v_td:  # never less than what lands at v_td
             a_up = max(a_up, (v[1] ** 2 - v_td**2) / (2.0 * height))
         # horizontal: a ZEM/ZEV law with a shrinking time-to-go was tried and rang against
