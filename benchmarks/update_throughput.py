@@ -243,29 +243,37 @@ def main() -> None:
         for _ in range(3):
             fn()
     times: dict[str, list[float]] = {name: [] for name in contenders}
+    cpu: dict[str, list[float]] = {name: [] for name in contenders}
     start = time.perf_counter()
     rounds = 0
     while rounds < args.rounds:
         for name, (fn, n) in contenders.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(n):
                 fn()
             times[name].append((time.perf_counter() - t0) / n)
+            cpu[name].append((time.process_time() - c0) / n)
         rounds += 1
         if rounds >= 2 and time.perf_counter() - start > args.budget_s:
             break
     ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
-    print(f"\n{'contender':42s} {'ms/update':>10s} {'updates/s':>10s} {'speed-up':>9s}")
+    # CPU time of this process: what each contender costs when the cores are shared (time
+    # descheduled by other jobs is not counted; with N threads it sums the threads)
+    cpu_ms = {name: 1e3 * statistics.median(t) for name, t in cpu.items()}
+    print(f"\n{'contender':42s} {'ms/update':>10s} {'updates/s':>10s} {'speed-up':>9s} "
+          f"{'CPU ms':>8s} {'CPU speed-up':>12s}")
     refs = {"SD3": "SD3 (a) authors' formulation, fp32", "TD3": "TD3 (b) Stable-Baselines3"}
     for name, value in ms.items():
         ratio = ms[refs[name[:3]]] / value
-        print(f"{name:42s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x")
-    print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms['SD3 ours (default: bf16 targets)']:.2f}x "
-          f"(target >= 4x); TD3 ours vs (b): "
-          f"{ms[refs['TD3']] / ms['TD3 ours (default: fused, bf16 targets)']:.2f}x "
-          f"(target >= 2x); {rounds} rounds in {time.perf_counter() - start:.0f} s, "
+        cpu_ratio = cpu_ms[refs[name[:3]]] / cpu_ms[name]
+        print(f"{name:42s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x "
+              f"{cpu_ms[name]:8.2f} {cpu_ratio:11.2f}x")
+    sd3, td3_name = "SD3 ours (default: bf16 targets)", "TD3 ours (default: fused, bf16 targets)"
+    print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms[sd3]:.2f}x (target >= 4x); TD3 ours vs "
+          f"(b): {ms[refs['TD3']] / ms[td3_name]:.2f}x (target >= 2x) [CPU time: "
+          f"{cpu_ms[refs['SD3']] / cpu_ms[sd3]:.2f}x, {cpu_ms[refs['TD3']] / cpu_ms[td3_name]:.2f}x]; "
+          f"{rounds} rounds in {time.perf_counter() - start:.0f} s, "
           f"load {os.getloadavg()[0]:.2f}")
-
 
 if __name__ == "__main__":
     main()

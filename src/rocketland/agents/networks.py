@@ -341,28 +341,37 @@ class StackedCritics:
                 dtype: torch.dtype = torch.float32):
         """Q [n, B] (fp32) and the post-ReLU activations [n, B, H] of every hidden layer;
         ``dtype`` other than fp32 = a no-grad evaluation with weights and inputs cast."""
-        st = self.p.stacked
+        low = dtype != torch.float32
+        st = self.p.cast(dtype)
         w_obs, w_act = st("obs_in.weight")[members], st("act_in.weight")[members]
         n, width, B = w_obs.shape[0], w_obs.shape[1], obs.shape[0]
-        # the narrow first layer of all members as one 2-D product on [s, a]: [B, n * H],
-        # viewed as [n, B, H] (strided; bmm takes it as is)
-        w1 = torch.cat([w_obs, w_act], dim=2).view(n * width, -1)
-        x = torch.addmm(st("obs_in.bias")[members].reshape(-1), torch.cat([obs, act], dim=1),
-                        w1.t()).relu_().view(B, n, width).transpose(0, 1)
+        obs_act = torch.cat([obs, act], dim=1).to(dtype)
+        w1 = torch.cat([w_obs, w_act], dim=2)  # [n, H, S + A]
+        b1 = st("obs_in.bias")[members]
+        if low:
+            # member by member into a contiguous [n, B, H] (bf16 bmm is ~30% slower on the
+            # strided view below); a bf16 product is as fast as fp32 here and needs no cast
+            x = torch.empty((n, B, width), dtype=dtype, device=obs.device)
+            for i in range(n):
+                torch.addmm(b1[i], obs_act, w1[i].t(), out=x[i])
+            x = x.relu_()
+        else:
+            # the narrow first layer of all members as one 2-D product on [s, a]:
+            # [B, n * H], viewed as [n, B, H] (strided; the fp32 bmm takes it as is)
+            x = torch.addmm(b1.reshape(-1), obs_act, w1.view(n * width, -1).t())
+            x = x.relu_().view(B, n, width).transpose(0, 1)
         acts = [x]
-        if dtype != x.dtype:
-            # the narrow first layer (K = obs/act dims) stays fp32: AMX gains nothing there
-            # and a cast of its inputs costs more than it saves; the wide layers run in dtype
-            # (on a contiguous [n, B, H] copy: bf16 bmm is ~30% slower on the strided view)
-            st, x = self.p.cast(dtype), x.to(dtype, memory_format=torch.contiguous_format)
         for w_name, b_name in self.hidden:
             x = torch.baddbmm(st(b_name)[members].unsqueeze(1), x,
                               st(w_name)[members].transpose(1, 2)).relu_()
             acts.append(x)
         w_out, b_out = st("out.weight")[members], st("out.bias")[members]  # [n,1,H], [n,1]
-        q = torch.empty((n, B), dtype=x.dtype, device=x.device)
-        for i in range(n):  # matrix-vector products (a bmm with one output column is slow)
-            torch.addmv(b_out[i], x[i], w_out[i, 0], out=q[i])
+        if low:  # bf16 matrix-vector products are slow, a one-column bmm is not
+            q = torch.baddbmm(b_out.unsqueeze(1), x, w_out.transpose(1, 2)).squeeze(-1)
+        else:  # fp32: the other way round
+            q = torch.empty((n, B), dtype=x.dtype, device=x.device)
+            for i in range(n):
+                torch.addmv(b_out[i], x[i], w_out[i, 0], out=q[i])
         return q.float(), acts
 
     def backward_weights(self, dq: torch.Tensor, obs: torch.Tensor, act: torch.Tensor,
@@ -412,18 +421,16 @@ class FlatActor:
         self.layers = _mlp_layers("hidden", n_hidden) + [("out.weight", "out.bias")]
 
     def forward(self, obs: torch.Tensor, dtype: torch.dtype = torch.float32):
-        """Action (fp32) and the layer inputs; ``dtype`` other than fp32 = the hidden layers
-        of a no-grad evaluation in that dtype, the output layer and tanh in fp32."""
-        st = self.p.stacked
-        x, acts = obs, [obs]
-        for i, (w_name, b_name) in enumerate(self.layers[:-1]):
+        """Action (fp32) and the layer inputs; ``dtype`` other than fp32 = a no-grad
+        evaluation with weights and inputs in that dtype (tanh in fp32)."""
+        st = self.p.cast(dtype)
+        x = obs.to(dtype)
+        acts = [x]
+        for w_name, b_name in self.layers[:-1]:
             x = torch.addmm(st(b_name)[0], x, st(w_name)[0].t()).relu_()
             acts.append(x)
-            if i == 0 and dtype != x.dtype:  # the narrow input layer stays fp32
-                st, x = self.p.cast(dtype), x.to(dtype)
-        st = self.p.stacked
-        action = torch.addmm(st("out.bias")[0], x.float(), st("out.weight")[0].t()).tanh_()
-        return action, acts
+        action = torch.addmm(st("out.bias")[0], x, st("out.weight")[0].t())
+        return action.float().tanh_(), acts
 
     def backward_weights(self, d_action: torch.Tensor, action: torch.Tensor,
                          acts: list[torch.Tensor]) -> None:
