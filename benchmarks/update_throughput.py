@@ -194,7 +194,7 @@ def main() -> None:
         seed=0)
     td3_cfg = AgentConfig(algo="td3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH))
     td3 = make_agent(obs_dim, act_dim, td3_cfg, seed=0)
-    td3_fp32 = make_agent(obs_dim, act_dim, dataclasses.replace(td3_cfg, target_precision="fp32"),
+    td3_bf16 = make_agent(obs_dim, act_dim, dataclasses.replace(td3_cfg, target_precision="bf16"),
                           seed=0)
     td3_autograd = make_agent(obs_dim, act_dim, dataclasses.replace(
         td3_cfg, target_precision="fp32", fused_update=False), seed=0)
@@ -218,13 +218,13 @@ def main() -> None:
           f"{rel_error(y_bf16, y_authors):.1e} (required < 1e-2); median per-target "
           f"relative error bf16 {float(((y_bf16 - y_authors).abs() / y_authors.abs()).median()):.1e}")
 
-    # TD3: the bf16 bootstrap target against fp32, on identical networks and noise
-    state, dtype = td3.noise_gen.get_state(), td3.target_dtype
-    y_td3 = td3.target_values(b)
-    td3.noise_gen.set_state(state)
-    td3.target_dtype = torch.float32
-    y_td3_fp32 = td3.target_values(b)
-    td3.target_dtype = dtype
+    # TD3: the bf16 bootstrap target (target_precision = "bf16") against fp32, same networks
+    state, dtype = td3_bf16.noise_gen.get_state(), td3_bf16.target_dtype
+    y_td3 = td3_bf16.target_values(b)
+    td3_bf16.noise_gen.set_state(state)
+    td3_bf16.target_dtype = torch.float32
+    y_td3_fp32 = td3_bf16.target_values(b)
+    td3_bf16.target_dtype = dtype
     print(f"TD3 target, ours {str(dtype)[6:]} vs fp32 (max |dy| / max |y|): "
           f"{rel_error(y_td3, y_td3_fp32):.1e} (required < 1e-2)")
 
@@ -234,8 +234,8 @@ def main() -> None:
         "SD3 ours (default: bf16 targets)": (lambda: sd3.update(buf.sample(BATCH, rng)), 20),
         "SD3 ours, fp32 targets": (lambda: sd3_fp32.update(buf.sample(BATCH, rng)), 10),
         "TD3 (b) Stable-Baselines3": (lambda: sb3.train(gradient_steps=1, batch_size=BATCH), 60),
-        "TD3 ours (default: fused, bf16 targets)": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
-        "TD3 ours, fused, fp32 targets": (lambda: td3_fp32.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours (default: fused, fp32 targets)": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours, fused, bf16 targets": (lambda: td3_bf16.update(buf.sample(BATCH, rng)), 60),
         "TD3 ours, autograd, fp32 targets": (
             lambda: td3_autograd.update(buf.sample(BATCH, rng)), 60),
     }
@@ -268,7 +268,7 @@ def main() -> None:
         cpu_ratio = cpu_ms[refs[name[:3]]] / cpu_ms[name]
         print(f"{name:42s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x "
               f"{cpu_ms[name]:8.2f} {cpu_ratio:11.2f}x")
-    sd3, td3_name = "SD3 ours (default: bf16 targets)", "TD3 ours (default: fused, bf16 targets)"
+    sd3, td3_name = "SD3 ours (default: bf16 targets)", "TD3 ours (default: fused, fp32 targets)"
     print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms[sd3]:.2f}x (target >= 4x); TD3 ours vs "
           f"(b): {ms[refs['TD3']] / ms[td3_name]:.2f}x (target >= 2x) [CPU time: "
           f"{cpu_ms[refs['SD3']] / cpu_ms[sd3]:.2f}x, {cpu_ms[refs['TD3']] / cpu_ms[td3_name]:.2f}x]; "

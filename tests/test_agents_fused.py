@@ -58,7 +58,7 @@ def test_fused_update_equals_autograd_update(algo, max_grad_norm, hidden):
 
 
 def test_fused_state_roundtrips_exactly_through_safetensors(tmp_path):
-    cfg = _config("td3", target_precision="auto")
+    cfg = _config("td3", target_precision="bf16")  # also the cached bf16 weight copies
     a = make_agent(OBS, ACT, cfg, seed=0)
     batches = _batches(10, seed=1)
     for batch in batches[:5]:

@@ -83,9 +83,10 @@ class AgentConfig:
         "the start of the update (pair 2 then sees target critic 1 one soft update older); "
         "false = the authors' strictly sequential order")
     target_precision: str = _f(
-        "auto", "no-grad target networks (SD3's K-sample softmax target, TD3/DDPG's "
-        "bootstrap target): 'auto' = bf16 where the CPU has AMX-bf16 or on CUDA, "
-        "else fp32", choices=("auto", "bf16", "fp32"))
+        "auto", "no-grad target networks: 'auto' = bf16 for SD3's K-sample softmax target "
+        "where the CPU has AMX-bf16 or on CUDA, else fp32, and fp32 for TD3/DDPG's bootstrap "
+        "target (bf16 did not pay there); 'bf16'/'fp32' force either for all algorithms",
+        choices=("auto", "bf16", "fp32"))
     fused_update: bool = _f(
         True, "DDPG/TD3: hand-written forward/backward (no autograd) on the critics stacked "
         "into batched matmuls, flat parameters, one fused Adam and one Polyak op per network "

@@ -193,7 +193,10 @@ class TD3Agent(OffPolicyAgent):
         self.critic_params = [p for c in self.critics for p in c.parameters()]
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr, self.device)
         self.critic_opt = _adam(self.critic_params, config.critic_lr, self.device)
-        self.target_dtype = resolve_target_dtype(config.target_precision, self.device)
+        # 'auto' keeps TD3/DDPG's target fp32: at batch 256 the bf16 target measured no
+        # reliable gain here (it is a fifth of the update); 'bf16' asks for it explicitly
+        self.target_dtype = (torch.float32 if config.target_precision == "auto"
+                             else resolve_target_dtype(config.target_precision, self.device))
         self.fused = config.fused_update and _fused_update_available()
         if self.fused:
             self._setup_fused()
