@@ -48,7 +48,7 @@ class GuidanceConfig:
     """Largest angle between the thrust vector and the local vertical (deg), SPEC section 11."""
     glide_slope_deg: float = 5.0
     """Smallest elevation of the vehicle seen from the pad (deg): r_y >= tan(angle)*|r_xz|.
-    Keeps plans above ground; Table 2 starts sit at >= 78 deg elevation so 5 deg never binds
+    Keeps plans above ground; Table 2 starts sit at >= 74 deg elevation so 5 deg never binds
     there, it only stops plans that dive under the surface near the pad."""
     gravity: tuple[float, float, float] = (0.0, -STANDARD_GRAVITY, 0.0)
     """Constant gravity vector of the planner's model, launch frame (m/s^2)."""
