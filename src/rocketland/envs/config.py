@@ -13,15 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rocketland.physics import AeroParams, ForceModel, LaunchSite, VehicleParams
+from rocketland.physics.validation import require_fields, require_in_range
 
 OBSERVATION_MODES = ("extended", "paper")
 
 
-def _require(owner: str, name: str, value, low: float, high: float) -> None:
-    if not isinstance(value, int | float | np.floating | np.integer) or isinstance(value, bool):
-        raise ValueError(f"{owner}.{name} must be a number in [{low}, {high}], got {value!r}")
-    if not (np.isfinite(value) and low <= value <= high):
-        raise ValueError(f"{owner}.{name} must be in [{low}, {high}], got {value!r}")
+_require = require_in_range
 
 
 @dataclass(frozen=True)
@@ -60,10 +57,8 @@ class InitialStateRanges:
             low, high = getattr(self, name)
             _require(owner, name + "[0]", low, -1e5, 1e5)
             _require(owner, name + "[1]", high, low, 1e5)
-        _require(owner, "altitude", self.altitude, 1.0, 20_000.0)
-        _require(owner, "vy", self.vy, -1000.0, 1000.0)
-        _require(owner, "roll_deg", self.roll_deg, -180.0, 180.0)
-        _require(owner, "mass", self.mass, 1.0, 1e7)
+        require_fields(self, {"altitude": (1.0, 20_000.0), "vy": (-1000.0, 1000.0),
+                              "roll_deg": (-180.0, 180.0), "mass": (1.0, 1e7)})
         if len(self.angular_velocity) != 3:
             raise ValueError("InitialStateRanges.angular_velocity must have 3 entries")
 
@@ -92,12 +87,9 @@ class SuccessCriteria:
     max_attitude_error_deg: float = 10.0
 
     def __post_init__(self) -> None:
-        owner = "SuccessCriteria"
-        _require(owner, "zone_half_width", self.zone_half_width, 0.0, 1e4)
-        _require(owner, "zone_half_width_strict", self.zone_half_width_strict, 0.0, 1e4)
-        _require(owner, "max_vertical_speed", self.max_vertical_speed, 0.0, 1e3)
-        _require(owner, "max_horizontal_speed", self.max_horizontal_speed, 0.0, 1e3)
-        _require(owner, "max_attitude_error_deg", self.max_attitude_error_deg, 0.0, 180.0)
+        require_fields(self, {"zone_half_width": (0.0, 1e4), "zone_half_width_strict": (0.0, 1e4),
+                              "max_vertical_speed": (0.0, 1e3), "max_horizontal_speed": (0.0, 1e3),
+                              "max_attitude_error_deg": (0.0, 180.0)})
 
 
 @dataclass(frozen=True)
@@ -120,11 +112,8 @@ class FailureLimits:
     max_angular_rate: float = 2.0
 
     def __post_init__(self) -> None:
-        owner = "FailureLimits"
-        _require(owner, "max_tilt_deg", self.max_tilt_deg, 1.0, 89.0)
-        _require(owner, "max_horizontal_distance", self.max_horizontal_distance, 1.0, 1e6)
-        _require(owner, "max_altitude", self.max_altitude, 1.0, 1e6)
-        _require(owner, "max_angular_rate", self.max_angular_rate, 0.01, 100.0)
+        require_fields(self, {"max_tilt_deg": (1.0, 89.0), "max_horizontal_distance": (1.0, 1e6),
+                              "max_altitude": (1.0, 1e6), "max_angular_rate": (0.01, 100.0)})
 
 
 @dataclass(frozen=True)
@@ -169,12 +158,10 @@ class RewardParams:
 
     def __post_init__(self) -> None:
         owner = "RewardParams"
-        _require(owner, "shaping", self.shaping, 0.0, 1e3)
-        _require(owner, "shaping_time_constant", self.shaping_time_constant, 0.1, 1e3)
-        _require(owner, "shaping_touchdown_speed", self.shaping_touchdown_speed, 0.0, 100.0)
-        _require(owner, "shaping_gamma", self.shaping_gamma, 0.0, 1.0)
-        for name in ("success", "fail", "fuel", "position", "velocity", "angle"):
-            _require(owner, name, getattr(self, name), 0.0, 1e6)
+        require_fields(self, {"shaping": (0.0, 1e3), "shaping_time_constant": (0.1, 1e3),
+                              "shaping_touchdown_speed": (0.0, 100.0), "shaping_gamma": (0.0, 1.0),
+                              **dict.fromkeys(("success", "fail", "fuel", "position", "velocity", "angle"),
+                                              (0.0, 1e6))})
         for name in ("position_sigma", "angle_sigma_deg"):
             values = getattr(self, name)
             if len(values) != 3:

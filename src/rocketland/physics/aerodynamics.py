@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
+from rocketland.physics.validation import require_fields
 
 
 @dataclass(frozen=True)
@@ -43,12 +43,8 @@ class AeroParams:
     normal_slope: float = 2.0
 
     def __post_init__(self) -> None:
-        limits = {"axial_coefficient_0": (0.0, 5.0), "mach_limit": (0.0, 5.0),
-                  "axial_eta2": (0.0, 20.0), "normal_slope": (0.0, 20.0)}
-        for name, (low, high) in limits.items():
-            v = getattr(self, name)
-            if not np.isfinite(v) or not low <= v <= high:
-                raise ValueError(f"AeroParams.{name} must be in [{low}, {high}], got {v!r}")
+        require_fields(self, {"axial_coefficient_0": (0.0, 5.0), "mach_limit": (0.0, 5.0),
+                              "axial_eta2": (0.0, 20.0), "normal_slope": (0.0, 20.0)})
 
     def axial(self, mach: float) -> float:
         """C_A at a Mach number (the kernel's formula, for users and tests)."""

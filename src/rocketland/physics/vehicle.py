@@ -11,14 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rocketland.physics.constants import STANDARD_GRAVITY
-
-
-def _check_range(owner: str, name: str, value: float, low: float, high: float,
-                 low_open: bool = False) -> None:
-    ok = np.isfinite(value) and (value > low if low_open else value >= low) and value <= high
-    if not ok:
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{owner}.{name} must be in {bracket}{low}, {high}], got {value!r}")
+from rocketland.physics.validation import require_fields
 
 
 @dataclass(frozen=True)
@@ -58,17 +51,13 @@ class VehicleParams:
     gimbal_max_deg: float = 10.0
 
     def __post_init__(self) -> None:
-        name = "VehicleParams"
-        _check_range(name, "initial_mass", self.initial_mass, 0.0, 1e7, low_open=True)
-        _check_range(name, "dry_mass", self.dry_mass, 0.0, self.initial_mass)
-        _check_range(name, "thrust_max", self.thrust_max, 0.0, 1e9, low_open=True)
-        _check_range(name, "thrust_min", self.thrust_min, 0.0, self.thrust_max)
-        _check_range(name, "isp", self.isp, 0.0, 1e4, low_open=True)
-        _check_range(name, "radius", self.radius, 0.0, 100.0, low_open=True)
-        _check_range(name, "length", self.length, 0.0, 1000.0, low_open=True)
-        _check_range(name, "reference_area", self.reference_area, 0.0, 1e4, low_open=True)
-        _check_range(name, "nozzle_arm", self.nozzle_arm, 0.0, self.length)
-        _check_range(name, "gimbal_max_deg", self.gimbal_max_deg, 0.0, 45.0)
+        positive = ("initial_mass", "thrust_max", "isp", "radius", "length", "reference_area")
+        require_fields(self, {"initial_mass": (0.0, 1e7), "thrust_max": (0.0, 1e9), "isp": (0.0, 1e4),
+                              "radius": (0.0, 100.0), "length": (0.0, 1000.0), "reference_area": (0.0, 1e4),
+                              "gimbal_max_deg": (0.0, 45.0)}, open_low=positive)
+        # limits that depend on other fields
+        require_fields(self, {"dry_mass": (0.0, self.initial_mass), "thrust_min": (0.0, self.thrust_max),
+                              "nozzle_arm": (0.0, self.length)})
 
     @property
     def propellant_mass(self) -> float:
