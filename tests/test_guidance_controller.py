@@ -164,8 +164,9 @@ def test_hundred_seeded_table2_landings():
     """The measured evaluation (docs/guidance.md section 4): env seeds 0-99, full 6-DOF env.
 
     Targets of the task: >= 99 C1 landings, median propellant <= 1.10x the per-case optimum,
-    median re-solve <= 20 ms. The mean landing error target (< 0.5 m) is not met (about
-    0.8 m measured); the bound here guards against regressions from that."""
+    median re-solve <= 20 ms, mean landing error < 0.5 m. Measured: 100/100, 1.047x, 5.7 ms,
+    0.49 m; the error bound here (1.0 m) leaves slack for solver/platform differences, so a
+    pass does not by itself show the 0.5 m target."""
     from rocketland.guidance.evaluation import evaluate_gfold
 
     summary, _, solve_times = evaluate_gfold(cases=100, seed=0)

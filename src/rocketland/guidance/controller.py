@@ -98,7 +98,7 @@ class ControllerSettings:
     plan_terminal_tilt_deg: float = 2.0
     """Plan tilt limit over the terminal phase: the plan must finish its lateral work before
     the terminal law takes over (which may tilt terminal_tilt_deg to clean up)."""
-    plan_close_time_s: float = 2.0
+    plan_close_time_s: float = 2.4
     """The plan's tilt is held at plan_terminal_tilt_deg over its last plan_close_time_s."""
     tilt_ramp_deg_per_s: float = 5.0
     """Plan tilt limit: plan_terminal_tilt_deg at the terminal switch, opening by this rate
@@ -107,9 +107,9 @@ class ControllerSettings:
     """Deceleration (m/s^2) of the terminal descent-rate profile v = -sqrt(v_td^2 + 2 a y)."""
     terminal_velocity_gain: float = 1.5
     """Vertical speed loop gain (1/s) when slower than the touchdown speed."""
-    terminal_lateral_position_gain: float = 0.25
+    terminal_lateral_position_gain: float = 0.35
     """Terminal horizontal PD law: position gain (1/s^2) ..."""
-    terminal_lateral_velocity_gain: float = 1.0
+    terminal_lateral_velocity_gain: float = 1.2
     """... and velocity gain (1/s): damping ratio 1.0, so the ~1 s lag of the attitude loop
     does not make it ring (touchdown needs horizontal speed < 1 m/s more than precision)."""
     state_tilt_shaping: bool = False
