@@ -303,3 +303,22 @@ def test_shaping_is_off_by_default_and_a_potential_difference_when_on():
     expected = gamma * potential(info1["state"]) - potential(info0["state"])
     assert info1["reward_terms"]["shaping"] == pytest.approx(expected, rel=1e-9)
     assert sum(info1["reward_terms"].values()) == pytest.approx(reward, rel=1e-12)
+
+
+def test_optional_flight_time_limit_is_a_failure_and_off_by_default():
+    hover = {"initial_state": {"position": [0, 1000, 0], "velocity": [0, 0, 0], "mass": 30_000.0}}
+    env = RocketLandingEnv(**FLAT_VACUUM, failure={"max_flight_time": 2.0})
+    env.reset(options=hover)
+    for step in range(1, 100):  # noqa: B007  (read after the loop)
+        _, _, term, _, info = env.step(hover_action(env.physics_state[13], env.config))
+        if term:
+            break
+    assert term and step == 20 and info["end_reason"] == "flight_time_limit"
+    assert info["reward_terms"]["fail"] == -env.config.reward.fail
+    env = RocketLandingEnv(**FLAT_VACUUM)
+    env.reset(options=hover)
+    for _ in range(30):
+        _, _, term, _, _ = env.step(hover_action(env.physics_state[13], env.config))
+        assert not term
+    with pytest.raises(ValueError, match="max_flight_time"):
+        RocketLandingEnv(failure={"max_flight_time": -1.0})

@@ -104,16 +104,25 @@ class FailureLimits:
             largest start offset).
         max_altitude: m, climbing above this leaves the region (1 km above the start).
         max_angular_rate: rad/s, any body rate beyond this is a tumble.
+        max_flight_time: s, a landing burn still airborne after this long has failed
+            (terminated with R_fail, end reason "flight_time_limit"). Off (inf) by default:
+            the paper has no such rule and the registration's time limit truncates instead.
+            A finite value removes the bootstrapped value of loitering, which a learner
+            otherwise finds before it finds a landing (docs/training-notes.md).
     """
 
     max_tilt_deg: float = 45.0
     max_horizontal_distance: float = 1500.0
     max_altitude: float = 3500.0
     max_angular_rate: float = 2.0
+    max_flight_time: float = math.inf
 
     def __post_init__(self) -> None:
         require_fields(self, {"max_tilt_deg": (1.0, 89.0), "max_horizontal_distance": (1.0, 1e6),
                               "max_altitude": (1.0, 1e6), "max_angular_rate": (0.01, 100.0)})
+        if not (self.max_flight_time == math.inf or 0.0 < self.max_flight_time <= 1e6):
+            raise ValueError(f"FailureLimits.max_flight_time must be in (0, 1e6] s or inf, "
+                             f"got {self.max_flight_time!r}")
 
 
 @dataclass(frozen=True)

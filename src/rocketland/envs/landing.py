@@ -118,7 +118,7 @@ class RocketLandingEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         a = validate_actions(action, 1)
         mass_before = self._state[0, 13]
-        nxt, reward, terms, terminated, outcome = self.task.step(self._state, a)
+        nxt, reward, terms, terminated, outcome = self.task.step(self._state, a, np.array([self._steps]))
         self._state = nxt
         self._prev_action = np.clip(a, -1.0, 1.0)
         self._steps += 1

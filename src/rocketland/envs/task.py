@@ -33,6 +33,7 @@ END_REASONS = (
     "out_of_bounds",
     "tumbling",
     "out_of_propellant",
+    "flight_time_limit",
     "time_limit",
 )
 
@@ -133,8 +134,9 @@ class LandingTask:
         ], axis=1)
 
     # -- dynamics + reward + termination ---------------------------------------------------------------
-    def step(self, states: np.ndarray, actions: np.ndarray):
-        """Advance N rockets one control period.
+    def step(self, states: np.ndarray, actions: np.ndarray, steps_done: np.ndarray | None = None):
+        """Advance N rockets one control period; ``steps_done`` counts the periods already
+        flown in each episode (for ``FailureLimits.max_flight_time``).
 
         Returns ``(next_states, reward, terms, terminated, outcome)``; ``terms`` maps each
         reward component to an (N,) array (they sum to ``reward``); ``outcome`` holds
@@ -168,6 +170,9 @@ class LandingTask:
              | (nxt[:, 1] > lim.max_altitude)),
             ("tilt_limit", tilt > lim.max_tilt_deg),
         )
+        if np.isfinite(lim.max_flight_time) and steps_done is not None:
+            overtime = (np.asarray(steps_done) + 1) * cfg.dt >= lim.max_flight_time - 1e-9
+            checks = (("flight_time_limit", overtime), *checks)
         for name, failed in checks:  # the last listed wins when several hold
             end_reason[flying & failed] = END_REASONS.index(name)
         terminated = end_reason != 0

@@ -82,7 +82,7 @@ class RocketLandingVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         a = validate_actions(actions, self.num_envs)
         start_mass = self.config.initial.mass
-        nxt, reward, terms, terminated, outcome = self.task.step(self._states, a)
+        nxt, reward, terms, terminated, outcome = self.task.step(self._states, a, self._steps)
         self._states = nxt
         self._prev = np.clip(a, -1.0, 1.0)
         self._steps += 1
