@@ -12,6 +12,10 @@ from typing import Any, BinaryIO
 import numpy as np
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], Any]) -> None:
     """Call ``write(fh)`` on a temporary file in the same directory, fsync, then
     ``os.replace``: a reader sees the old file or the new one, never half of one."""
@@ -23,6 +27,7 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], Any]) -> None:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
