@@ -28,6 +28,7 @@ REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle", "sha
 SHIPPED_POLICIES = ("sd3", "td3", "ddpg")
 CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"
+SCORING_KEYS = ("reward", "failure", "success", "initial", "max_episode_steps", "config")
 
 # Paper Tables 4 and 5 (Li et al. 2023). The text lost the signs of Table 4, so the means are
 # magnitudes; Table 5's components are reported as printed (magnitudes, per step).
@@ -113,7 +114,11 @@ def load_policy_controller(path: str | Path, name: str | None = None) -> PolicyC
     if not isinstance(description, dict):
         raise ValueError(f"policy file {path} must hold a JSON object")
     policy = load_policy(path)
-    env_kwargs = description.get("env_kwargs") or {}
+    # the policy's interface (observation, time step, vehicle and physics) is kept; how the task
+    # is scored (reward, failure limits, start ranges, time limit) is the evaluation's, the same
+    # for every controller
+    env_kwargs = {k: v for k, v in (description.get("env_kwargs") or {}).items()
+                  if k not in SCORING_KEYS}
     label = name or description.get("algo") or path.stem
     return PolicyController(name=str(label), policy=policy, env_kwargs=dict(env_kwargs), source=str(path))
 
