@@ -103,3 +103,22 @@ def test_unknown_controller_and_bad_policy_give_clear_errors(tmp_path, capsys):
     assert main(["evaluate", "--policy", str(tmp_path / "missing.json"), "--episodes", "1",
                  "--out", str(tmp_path)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_trained_policy_file_goes_through_evaluate(tmp_path, capsys):
+    """train (tiny) -> policy.json -> `rocketland evaluate --policy`: the whole chain."""
+    config = tmp_path / "cfg.toml"
+    config.write_text('preset = "sb3"\n[agent]\nhidden_sizes = [16, 16]\nlearning_starts = 100\n'
+                      '[run]\nnum_envs = 4\neval_episodes = 1\neval_every = 0\ncheckpoint_every = 0\n'
+                      'num_threads = 1\n[env_kwargs]\nobservation = "paper"\nreward = { success = 5.0 }\n')
+    run_dir = tmp_path / "run"
+    assert main(["train", "--algo", "td3", "--config", str(config), "--run-dir", str(run_dir),
+                 "--total-steps", "200", "--no-progress"]) == 0
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--policy", str(run_dir), "--episodes", "2", "--out", str(out),
+                 "--no-figures", "--quiet"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    entry = data["controllers"]["td3"]
+    assert entry["env_kwargs"] == {"observation": "paper"}  # scoring kwargs dropped
+    assert len(entry["episodes"]) == 2
+    assert "td3" in capsys.readouterr().out
