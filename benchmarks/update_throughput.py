@@ -10,7 +10,8 @@ All contenders sample the same kind of batch (random transitions of the benchmar
 dimensions: the rocket env if importable, else Pendulum-v1). Timings are interleaved in rounds
 and the median round is reported, because this machine's cores are shared. The script also
 checks that our SD3 target equals the authors' formulation in fp32 and prints the relative
-error of our bf16 targets. Runs in well under two minutes::
+error of our bf16 targets, and how far one bf16-training TD3 update (agent.train_precision =
+"bf16") lands from the fp32 one. Runs in well under two minutes::
 
     python benchmarks/update_throughput.py [--threads N] [--rounds R]
 """
@@ -196,6 +197,8 @@ def main() -> None:
     td3 = make_agent(obs_dim, act_dim, td3_cfg, seed=0)
     td3_bf16 = make_agent(obs_dim, act_dim, dataclasses.replace(td3_cfg, target_precision="bf16"),
                           seed=0)
+    td3_bf16_train = make_agent(obs_dim, act_dim, dataclasses.replace(
+        td3_cfg, train_precision="bf16"), seed=0)
     td3_autograd = make_agent(obs_dim, act_dim, dataclasses.replace(
         td3_cfg, target_precision="fp32", fused_update=False), seed=0)
     authors = AuthorsSD3(obs_dim, act_dim, cfg)
@@ -228,6 +231,30 @@ def main() -> None:
     print(f"TD3 target, ours {str(dtype)[6:]} vs fp32 (max |dy| / max |y|): "
           f"{rel_error(y_td3, y_td3_fp32):.1e} (required < 1e-2)")
 
+    # TD3 bf16 training against fp32: both from the same state (50 shared fp32 updates, so
+    # that Adam's step is not the sign-like first one), one update on the same fixed batch
+    check = make_agent(obs_dim, act_dim, td3_cfg, seed=1)
+    check_rng = np.random.default_rng(1)
+    for _ in range(50):
+        check.update(buf.sample(BATCH, check_rng))
+    state, fixed = check.state_tensors(), buf.sample(BATCH, check_rng)
+    deltas, grads = {}, {}
+    for precision in ("fp32", "bf16"):
+        agent = make_agent(obs_dim, act_dim, dataclasses.replace(
+            td3_cfg, train_precision=precision), seed=1)
+        agent.load_state_tensors(state)
+        nets = [agent.actor, *agent.critics]
+        before = torch.cat([p.detach().reshape(-1) for n in nets for p in n.parameters()])
+        agent.update(fixed)  # update 51: critics, actor and targets all step
+        after = torch.cat([p.detach().reshape(-1) for n in nets for p in n.parameters()])
+        deltas[precision] = after - before
+        grads[precision] = torch.cat([agent.flat_critics.grad, agent.flat_actor.grad])
+    print(f"TD3 one update, bf16 vs fp32 training, same state and batch: relative distance "
+          f"of the weight change |dw_bf16 - dw_fp32| / |dw_fp32| "
+          f"{float((deltas['bf16'] - deltas['fp32']).norm() / deltas['fp32'].norm()):.1e}, of "
+          f"the gradients {float((grads['bf16'] - grads['fp32']).norm() / grads['fp32'].norm()):.1e}"
+          f" (required < 0.1)")
+
     contenders = {
         "SD3 (a) authors' formulation, fp32": (lambda: authors.train(
             sd3.batch_to_tensors(buf.sample(BATCH, rng))), 6),
@@ -236,6 +263,7 @@ def main() -> None:
         "TD3 (b) Stable-Baselines3": (lambda: sb3.train(gradient_steps=1, batch_size=BATCH), 60),
         "TD3 ours (default: fused, fp32 targets)": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
         "TD3 ours, fused, bf16 targets": (lambda: td3_bf16.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours, bf16 training": (lambda: td3_bf16_train.update(buf.sample(BATCH, rng)), 60),
         "TD3 ours, autograd, fp32 targets": (
             lambda: td3_autograd.update(buf.sample(BATCH, rng)), 60),
     }
@@ -274,6 +302,11 @@ def main() -> None:
           f"{cpu_ms[refs['SD3']] / cpu_ms[sd3]:.2f}x, {cpu_ms[refs['TD3']] / cpu_ms[td3_name]:.2f}x]; "
           f"{rounds} rounds in {time.perf_counter() - start:.0f} s, "
           f"load {os.getloadavg()[0]:.2f}")
+    bf16_name = "TD3 ours, bf16 training"
+    print(f"TD3 bf16 training vs (b): {ms[refs['TD3']] / ms[bf16_name]:.2f}x; vs our fp32 "
+          f"training: {ms[td3_name] / ms[bf16_name]:.2f}x [CPU time: "
+          f"{cpu_ms[refs['TD3']] / cpu_ms[bf16_name]:.2f}x, "
+          f"{cpu_ms[td3_name] / cpu_ms[bf16_name]:.2f}x]")
 
 if __name__ == "__main__":
     main()

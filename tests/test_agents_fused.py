@@ -125,3 +125,30 @@ def test_fused_policy_file_roundtrip(tmp_path):
     obs = np.random.default_rng(0).normal(size=(6, OBS)).astype(np.float32)
     np.testing.assert_allclose(load_policy(tmp_path)(obs), agent.act(obs), rtol=1e-6,
                                atol=1e-6)
+
+
+@pytest.mark.parametrize("fused_update", [True, False])
+def test_bf16_training_lowers_td_error_and_is_deterministic(fused_update):
+    cfg = _config("td3", train_precision="bf16", target_precision="auto",
+                  fused_update=fused_update)
+    batch = _batches(1, size=64, seed=7)[0]
+
+    def run():
+        agent = make_agent(OBS, ACT, cfg, seed=11)
+        assert agent.train_dtype == torch.bfloat16 and agent.target_dtype == torch.bfloat16
+        losses = [float(agent.update(batch)["losses/qf1_loss"]) for _ in range(20)]
+        return agent, losses
+
+    a, losses_a = run()
+    b, losses_b = run()
+    assert losses_a[-1] < 0.97 * losses_a[0]  # TD error on the fixed batch goes down (fp32: -5%)
+    assert losses_a == losses_b  # same seed, same results
+    sa, sb = a.state_tensors(), b.state_tensors()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    # the master weights and optimiser state stay fp32
+    assert all(p.dtype == torch.float32 for p in a.actor.parameters())
+
+
+def test_bf16_training_is_td3_ddpg_only():
+    with pytest.raises(ValueError, match="train_precision"):
+        make_agent(OBS, ACT, _config("sd3", train_precision="bf16"), seed=0)

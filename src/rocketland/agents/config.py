@@ -85,8 +85,14 @@ class AgentConfig:
     target_precision: str = _f(
         "auto", "no-grad target networks: 'auto' = bf16 for SD3's K-sample softmax target "
         "where the CPU has AMX-bf16 or on CUDA, else fp32, and fp32 for TD3/DDPG's bootstrap "
-        "target (bf16 did not pay there); 'bf16'/'fp32' force either for all algorithms",
+        "target (bf16 did not pay there) unless agent.train_precision = 'bf16'; "
+        "'bf16'/'fp32' force either for all algorithms",
         choices=("auto", "bf16", "fp32"))
+    train_precision: str = _f(
+        "fp32", "DDPG/TD3 gradient steps (critic and actor forward/backward): 'bf16' = bf16 "
+        "matmuls with fp32 accumulation, fp32 master weights, loss and Adam (AMX/CUDA); "
+        "'fp32' keeps them SB3's arithmetic. SD3 supports only 'fp32'",
+        choices=("fp32", "bf16"))
     fused_update: bool = _f(
         True, "DDPG/TD3: hand-written forward/backward (no autograd) on the critics stacked "
         "into batched matmuls, flat parameters, one fused Adam and one Polyak op per network "

@@ -193,9 +193,13 @@ class TD3Agent(OffPolicyAgent):
         self.critic_params = [p for c in self.critics for p in c.parameters()]
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr, self.device)
         self.critic_opt = _adam(self.critic_params, config.critic_lr, self.device)
-        # 'auto' keeps TD3/DDPG's target fp32: at batch 256 the bf16 target measured no
-        # reliable gain here (it is a fifth of the update); 'bf16' asks for it explicitly
-        self.target_dtype = (torch.float32 if config.target_precision == "auto"
+        # 'bf16': the gradient steps' matmuls in bf16 (fp32 master weights, loss and Adam)
+        self.train_dtype = (torch.bfloat16 if config.train_precision == "bf16"
+                            else torch.float32)
+        # 'auto' gives TD3/DDPG's target the training precision: fp32 by default (at batch
+        # 256 a bf16 target alone measured no reliable gain, it is a fifth of the update),
+        # bf16 with bf16 training; 'bf16'/'fp32' ask for either explicitly
+        self.target_dtype = (self.train_dtype if config.target_precision == "auto"
                              else resolve_target_dtype(config.target_precision, self.device))
         self.fused = config.fused_update and _fused_update_available()
         if self.fused:
@@ -252,7 +256,7 @@ class TD3Agent(OffPolicyAgent):
         batch = obs.shape[0]
         self.num_updates += 1
         target = self._target_fused(b)
-        q, acts = self.critics_fn.forward(obs, actions)  # [n_critics, B]
+        q, acts = self.critics_fn.forward(obs, actions, dtype=self.train_dtype)  # [n, B]
         diff = q - target
         self.critics_fn.backward_weights(diff * (2.0 / batch), obs, actions, acts)
         self._clip(self.critics)
@@ -263,8 +267,8 @@ class TD3Agent(OffPolicyAgent):
             metrics["losses/qf2_loss"] = losses[1]
         if self.num_updates % self.policy_delay == 0:
             first = slice(0, 1)
-            action, actor_acts = self.actor_fn.forward(obs)
-            q_pi, critic_acts = self.critics_fn.forward(obs, action, first)
+            action, actor_acts = self.actor_fn.forward(obs, self.train_dtype)
+            q_pi, critic_acts = self.critics_fn.forward(obs, action, first, self.train_dtype)
             d_q = torch.full((1, 1), -1.0 / batch, device=self.device)
             d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]
             self.actor_fn.backward_weights(d_action, action, actor_acts)
@@ -300,7 +304,9 @@ class TD3Agent(OffPolicyAgent):
             return self._update_fused(b)
         self.num_updates += 1
         target = self.target_values(b)
-        current = [critic(b["obs"], b["actions"]) for critic in self.critics]
+        low = self.train_dtype != torch.float32
+        with torch.autocast(self.device.type, dtype=self.train_dtype, enabled=low):
+            current = [critic(b["obs"], b["actions"]).float() for critic in self.critics]
         losses = [F.mse_loss(q, target) for q in current]
         self._step(self.critic_opt, sum(losses), self.critics)
         metrics = {"losses/qf1_loss": losses[0].detach(),
@@ -308,7 +314,8 @@ class TD3Agent(OffPolicyAgent):
         if self.n_critics > 1:
             metrics["losses/qf2_loss"] = losses[1].detach()
         if self.num_updates % self.policy_delay == 0:
-            actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"])
+            with torch.autocast(self.device.type, dtype=self.train_dtype, enabled=low):
+                actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"]).float()
             self._step(self.actor_opt, actor_loss, [self.actor])
             for critic, target_net in zip(self.critics, self.critic_targets, strict=True):
                 polyak_update(target_net, critic, self.cfg.tau)
@@ -339,6 +346,9 @@ class SD3Agent(OffPolicyAgent):
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
                  device: str | torch.device = "cpu", seed: int = 0):
         super().__init__(obs_dim, act_dim, config, device, seed)
+        if config.train_precision != "fp32":
+            raise ValueError("agent.train_precision = 'bf16' is for ddpg/td3 only; "
+                             "SD3 trains in fp32")
         if config.importance_sampling and config.target_noise <= 0:
             raise ValueError("agent.importance_sampling needs agent.target_noise > 0")
         self.actors = [self._make_actor() for _ in range(2)]

@@ -321,6 +321,10 @@ class FlatAdam:
                            lr=hp["lr"], beta1=beta1, beta2=beta2,
                            weight_decay=hp["weight_decay"], eps=hp["eps"],
                            maximize=hp["maximize"], grad_scale=None, found_inf=None)
+        # the fused kernel does not bump the version counters that FlatParams.cast relies
+        # on to refresh its low-precision copies (bf16 training would use stale weights)
+        for g in self.groups:
+            torch.autograd.graph.increment_version(g.flat)
 
 
 def _mlp_layers(prefix_hidden: str, n_hidden: int) -> list[tuple[str, str]]:
@@ -376,40 +380,57 @@ class StackedCritics:
 
     def backward_weights(self, dq: torch.Tensor, obs: torch.Tensor, act: torch.Tensor,
                          acts: list[torch.Tensor]) -> None:
-        """Write dL/dtheta into the flat gradient buffer, given dL/dQ [n, B] (all members)."""
-        st, gr = self.p.stacked, self.p.stacked_grad
+        """Write dL/dtheta into the flat (fp32) gradient buffer, given dL/dQ [n, B] (all
+        members). With bf16 activations (a ``forward`` in bf16, ``train_precision = "bf16"``)
+        the products run in bf16 (fp32 accumulation) on the bf16 copy of the weights and each
+        gradient is rounded to bf16 once, then written into the fp32 buffer."""
+        dtype = acts[-1].dtype
+        low = dtype != torch.float32
+        st, gr = self.p.cast(dtype), self.p.stacked_grad
         n, B = dq.shape
+        torch.sum(dq, 1, keepdim=True, out=gr("out.bias"))  # fp32 dq
+        dq = dq.to(dtype)
         x, g_out = acts[-1], gr("out.weight")
-        for i in range(n):
-            torch.mv(x[i].t(), dq[i], out=g_out[i, 0])
-        torch.sum(dq, 1, keepdim=True, out=gr("out.bias"))
+        if low:  # bf16 matrix-vector products are slow, a one-row bmm is not
+            g_out.copy_(torch.bmm(dq.unsqueeze(1), x))  # [n, 1, H]
+        else:
+            for i in range(n):
+                torch.mv(x[i].t(), dq[i], out=g_out[i, 0])
         dx = dq.unsqueeze(2) * st("out.weight")  # [n, B, H]
         for layer in range(self.n_hidden - 1, -1, -1):
             w_name, b_name = self.hidden[layer]
             dz = torch.ops.aten.threshold_backward(dx, acts[layer + 1], 0)
-            torch.bmm(dz.transpose(1, 2), acts[layer], out=gr(w_name))
-            torch.sum(dz, 1, out=gr(b_name))
+            if low:
+                gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer]))
+                gr(b_name).copy_(dz.sum(1, dtype=torch.float32))
+            else:
+                torch.bmm(dz.transpose(1, 2), acts[layer], out=gr(w_name))
+                torch.sum(dz, 1, out=gr(b_name))
             dx = torch.bmm(dz, st(w_name))
         dz = torch.ops.aten.threshold_backward(dx, acts[0], 0)
         g_obs, g_act = gr("obs_in.weight"), gr("act_in.weight")
-        obs_act, S = torch.cat([obs, act], dim=1), obs.shape[1]
+        obs_act, S = torch.cat([obs, act], dim=1).to(dtype), obs.shape[1]
         for i in range(n):  # [H, S + A] per member, split into the two stored parts
             g1 = torch.mm(dz[i].t(), obs_act)
             g_obs[i].copy_(g1[:, :S])
             g_act[i].copy_(g1[:, S:])
-        torch.sum(dz, 1, out=gr("obs_in.bias"))
+        if low:
+            gr("obs_in.bias").copy_(dz.sum(1, dtype=torch.float32))
+        else:
+            torch.sum(dz, 1, out=gr("obs_in.bias"))
 
     def backward_action(self, dq: torch.Tensor, acts: list[torch.Tensor],
                         members: slice = slice(None)) -> torch.Tensor:
         """dL/da [n, B, A] given dL/dQ [n, B] (or [n, 1] to broadcast), no weight gradients."""
-        st = self.p.stacked
-        dx = dq.unsqueeze(2) * st("out.weight")[members]
+        dtype = acts[-1].dtype  # bf16 activations: bf16 products on the bf16 weights
+        st = self.p.cast(dtype)
+        dx = dq.to(dtype).unsqueeze(2) * st("out.weight")[members]
         for layer in range(self.n_hidden - 1, -1, -1):
             dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 1]),
                                                    acts[layer + 1], 0)
             dx = torch.bmm(dz, st(self.hidden[layer][0])[members])
         dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[0]), acts[0], 0)
-        return torch.bmm(dz, st("act_in.weight")[members])
+        return torch.bmm(dz, st("act_in.weight")[members]).float()
 
 
 class FlatActor:
@@ -434,12 +455,19 @@ class FlatActor:
 
     def backward_weights(self, d_action: torch.Tensor, action: torch.Tensor,
                          acts: list[torch.Tensor]) -> None:
-        st, gr = self.p.stacked, self.p.stacked_grad
-        dz = torch.ops.aten.tanh_backward(d_action, action)
+        """Write dL/dtheta (fp32 buffer); bf16 ``acts`` = bf16 products, as for the critics."""
+        dtype = acts[-1].dtype
+        low = dtype != torch.float32
+        st, gr = self.p.cast(dtype), self.p.stacked_grad
+        dz = torch.ops.aten.tanh_backward(d_action, action).to(dtype)
         for layer in range(len(self.layers) - 1, -1, -1):
             w_name, b_name = self.layers[layer]
-            torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
-            torch.sum(dz, 0, out=gr(b_name)[0])
+            if low:
+                gr(w_name)[0].copy_(torch.mm(dz.t(), acts[layer]))
+                gr(b_name)[0].copy_(dz.sum(0, dtype=torch.float32))
+            else:
+                torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
+                torch.sum(dz, 0, out=gr(b_name)[0])
             if layer > 0:
                 dz = torch.ops.aten.threshold_backward(torch.mm(dz, st(w_name)[0]),
                                                        acts[layer], 0)
