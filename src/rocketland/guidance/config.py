@@ -13,17 +13,14 @@ from typing import Any
 
 import numpy as np
 
+from rocketland.physics.validation import require_in_range
+
 STANDARD_GRAVITY = 9.80665  # m/s^2, defines Isp in seconds (and the planner's default |g|)
 
 
 def _check_range(name: str, value: float, low: float, high: float, *, open_low: bool = False):
     """Raise a ValueError naming the field and its allowed range when ``value`` is outside it."""
-    if not np.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    below = value <= low if open_low else value < low
-    if below or value > high:
-        bracket = "(" if open_low else "["
-        raise ValueError(f"{name} must be in {bracket}{low}, {high}], got {value!r}")
+    require_in_range("", name, value, low, high, low_open=open_low)
 
 
 @dataclass(frozen=True)

@@ -9,12 +9,14 @@ import numpy as np
 
 def require_in_range(owner: str, name: str, value: Any, low: float, high: float,
                      low_open: bool = False) -> None:
-    """Raise ``ValueError("owner.name must be in [low, high], got value")`` unless it holds."""
+    """Raise ``ValueError("owner.name must be in [low, high], got value")`` unless it holds
+    (``owner`` may be empty)."""
     is_number = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
     ok = is_number and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high
     if not ok:
         bracket = "(" if low_open else "["
-        raise ValueError(f"{owner}.{name} must be in {bracket}{low}, {high}], got {value!r}")
+        label = f"{owner}.{name}" if owner else name
+        raise ValueError(f"{label} must be in {bracket}{low}, {high}], got {value!r}")
 
 
 def require_fields(obj: Any, limits: dict[str, tuple[float, float]], open_low: tuple[str, ...] = ()) -> None:
