@@ -46,6 +46,7 @@ from rocketland.guidance.fuel_optimal import (
     solve_fuel_optimal,
 )
 from rocketland.physics.atmosphere import density as air_density
+from rocketland.physics.validation import require_fields
 
 EX = np.array([1.0, 0.0, 0.0])
 
@@ -132,37 +133,37 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.nodes, int) or not 4 <= self.nodes <= 200:
             raise ValueError(f"nodes must be an integer in [4, 200], got {self.nodes!r}")
-        _check_range("resolve_period_s", self.resolve_period_s, 0.0, 60.0, open_low=True)
-        _check_range("tf_margin_s", self.tf_margin_s, 0.0, 30.0)
-        _check_range("thrust_reserve", self.thrust_reserve, 0.0, 0.5)
-        _check_range("thrust_reserve_low", self.thrust_reserve_low, 0.0, 0.5)
-        _check_range("max_tilt_deg", self.max_tilt_deg, 0.0, 89.0)
-        _check_range("command_tilt_deg", self.command_tilt_deg, 0.0, 89.0)
-        _check_range("glide_slope_deg", self.glide_slope_deg, 0.0, 89.0)
-        _check_range("touchdown_speed", self.touchdown_speed, 0.0, 10.0, open_low=True)
-        _check_range("position_gain", self.position_gain, 0.0, 100.0)
-        _check_range("velocity_gain", self.velocity_gain, 0.0, 100.0)
-        _check_range("terminal_time_s", self.terminal_time_s, 0.0, 60.0)
-        _check_range("terminal_altitude_m", self.terminal_altitude_m, 0.0, 1000.0)
-        _check_range("terminal_rescue_altitude_m", self.terminal_rescue_altitude_m, 0.0, 1000.0)
-        _check_range("terminal_tilt_deg", self.terminal_tilt_deg, 0.0, 45.0)
-        _check_range("lateral_speed_per_height", self.lateral_speed_per_height, 0.0, 100.0)
-        _check_range("lateral_speed_floor", self.lateral_speed_floor, 0.0, 100.0)
-        _check_range("plan_terminal_tilt_deg", self.plan_terminal_tilt_deg, 0.0, 45.0)
-        _check_range("plan_close_time_s", self.plan_close_time_s, 0.0, 60.0)
-        _check_range("tilt_ramp_deg_per_s", self.tilt_ramp_deg_per_s, 0.0, 100.0)
-        _check_range("terminal_deceleration", self.terminal_deceleration, 0.0, 20.0, open_low=True)
-        _check_range("terminal_velocity_gain", self.terminal_velocity_gain, 0.0, 100.0,
-                     open_low=True)
-        _check_range("terminal_lateral_position_gain", self.terminal_lateral_position_gain,
-                     0.0, 100.0)
-        _check_range("terminal_lateral_velocity_gain", self.terminal_lateral_velocity_gain,
-                     0.0, 100.0)
-        _check_range("low_tilt_deg", self.low_tilt_deg, 0.0, 45.0)
-        _check_range("tilt_per_metre_deg", self.tilt_per_metre_deg, 0.0, 10.0)
-        _check_range("min_aero_tilt_deg", self.min_aero_tilt_deg, 0.0, 45.0)
-        _check_range("attitude_bandwidth", self.attitude_bandwidth, 0.0, 100.0, open_low=True)
-        _check_range("attitude_damping", self.attitude_damping, 0.0, 10.0, open_low=True)
+        require_fields(self, {
+            "resolve_period_s": (0.0, 60.0),
+            "tf_margin_s": (0.0, 30.0),
+            "thrust_reserve": (0.0, 0.5),
+            "thrust_reserve_low": (0.0, 0.5),
+            "max_tilt_deg": (0.0, 89.0),
+            "command_tilt_deg": (0.0, 89.0),
+            "glide_slope_deg": (0.0, 89.0),
+            "touchdown_speed": (0.0, 10.0),
+            "position_gain": (0.0, 100.0),
+            "velocity_gain": (0.0, 100.0),
+            "terminal_time_s": (0.0, 60.0),
+            "terminal_altitude_m": (0.0, 1000.0),
+            "terminal_rescue_altitude_m": (0.0, 1000.0),
+            "terminal_tilt_deg": (0.0, 45.0),
+            "lateral_speed_per_height": (0.0, 100.0),
+            "lateral_speed_floor": (0.0, 100.0),
+            "plan_terminal_tilt_deg": (0.0, 45.0),
+            "plan_close_time_s": (0.0, 60.0),
+            "tilt_ramp_deg_per_s": (0.0, 100.0),
+            "terminal_deceleration": (0.0, 20.0),
+            "terminal_velocity_gain": (0.0, 100.0),
+            "terminal_lateral_position_gain": (0.0, 100.0),
+            "terminal_lateral_velocity_gain": (0.0, 100.0),
+            "low_tilt_deg": (0.0, 45.0),
+            "tilt_per_metre_deg": (0.0, 10.0),
+            "min_aero_tilt_deg": (0.0, 45.0),
+            "attitude_bandwidth": (0.0, 100.0),
+            "attitude_damping": (0.0, 10.0),
+        }, open_low=("resolve_period_s", "touchdown_speed", "terminal_deceleration", "terminal_velocity_gain",
+                     "attitude_bandwidth", "attitude_damping"))
         for ext in self.tf_extensions_s:
             _check_range("tf_extensions_s[i]", ext, 0.0, 60.0, open_low=True)
 
