@@ -124,7 +124,7 @@ class RocketLandingEnv(gym.Env):
         self._steps += 1
         self._track.append(nxt[0, 0:3].copy())
         self._last_thrust = self.config.vehicle.action_to_control(self._prev_action[0])
-        obs = self.task.observe(nxt, self._prev_action)[0]
+        obs = self.task.observe(nxt, self._prev_action, outcome["euler"])[0]
         info = self._info()
         info["reward_terms"] = {k: float(v[0]) for k, v in terms.items()}
         info["propellant_used_step"] = float(mass_before - nxt[0, 13])

@@ -95,18 +95,23 @@ class LandingTask:
         return x
 
     # -- observation --------------------------------------------------------------------------------
-    def observe(self, states: np.ndarray, prev_actions: np.ndarray) -> np.ndarray:
+    def observe(self, states: np.ndarray, prev_actions: np.ndarray,
+                euler: np.ndarray | None = None) -> np.ndarray:
+        """Observations of ``states``; ``euler`` (rad, from :meth:`step`'s outcome) saves
+        recomputing the Euler angles of the same states."""
+        if euler is None:
+            euler = quat_to_euler(states[:, 6:10])
         if self.config.observation == "extended":
-            obs = self.observe_extended(states, prev_actions)
+            obs = self.observe_extended(states, prev_actions, euler)
         else:
-            obs = self.observe_paper(states, prev_actions)
+            obs = self.observe_paper(states, prev_actions, euler)
         return np.clip(obs, -self.obs_bound, self.obs_bound).astype(np.float32)
 
-    def observe_extended(self, states, prev_actions):
+    def observe_extended(self, states, prev_actions, euler):
         """Scaled position and velocity, tail direction (body x in launch axes), roll as
         (sin, cos), scaled body rates, propellant fraction left, previous action."""
         rot = quat_to_matrix(states[:, 6:10])
-        _, _, roll = quat_to_euler(states[:, 6:10]).T
+        roll = euler[:, 2]
         return np.concatenate([
             states[:, 0:3] / POSITION_SCALE,
             states[:, 3:6] / VELOCITY_SCALE,
@@ -118,12 +123,11 @@ class LandingTask:
             prev_actions,
         ], axis=1)
 
-    def observe_paper(self, states, prev_actions):
+    def observe_paper(self, states, prev_actions, euler):
         """Paper section 2.3.2: ``[r/|r|, v/|v|, sin theta_v, sin(phi+90), sin psi, sin gamma,
         cos gamma, a_prev]`` (14 numbers). The paper prints ``cos psi`` where its text says the
         roll needs sine and cosine; ``cos gamma`` is used (SPEC section 7)."""
         r, v = states[:, 0:3], states[:, 3:6]
-        euler = quat_to_euler(states[:, 6:10])
         cos_tv = velocity_target_cosine(r, v)
         sin_tv = np.sqrt(np.clip(1.0 - cos_tv**2, 0.0, 1.0))
         return np.concatenate([
@@ -141,7 +145,8 @@ class LandingTask:
         Returns ``(next_states, reward, terms, terminated, outcome)``; ``terms`` maps each
         reward component to an (N,) array (they sum to ``reward``); ``outcome`` holds
         ``success``, ``success_5m`` and ``end_reason`` (index into :data:`END_REASONS`) arrays
-        plus ``burn_fraction`` (the share of the period flown before touchdown).
+        plus ``burn_fraction`` (the share of the period flown before touchdown) and ``euler``
+        (rad, of ``next_states``, for :meth:`observe`).
         """
         cfg = self.config
         n = states.shape[0]
@@ -156,7 +161,8 @@ class LandingTask:
             idx = np.flatnonzero(touchdown)
             nxt[idx], burn_fraction[idx] = self._touchdown_states(states[idx], nxt[idx], controls[idx])
 
-        euler_deg = np.degrees(quat_to_euler(nxt[:, 6:10]))
+        euler = quat_to_euler(nxt[:, 6:10])
+        euler_deg = np.degrees(euler)
         success, success_5m, landing_reason = self._judge_landing(nxt, euler_deg)
         end_reason = np.zeros(n, dtype=np.int64)
         end_reason[touchdown] = landing_reason[touchdown]
@@ -183,7 +189,7 @@ class LandingTask:
         terms["shaping"] = self.shaping_term(states, nxt)
         reward = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
-                   "burn_fraction": burn_fraction}
+                   "burn_fraction": burn_fraction, "euler": euler}
         return nxt, reward, terms, terminated, outcome
 
     def _touchdown_states(self, before, after, controls):

@@ -89,7 +89,7 @@ class RocketLandingVectorEnv(VectorEnv):
         self._returns += reward
         # as gymnasium's TimeLimit: truncated can be set together with terminated
         truncated = self._steps >= self.config.max_episode_steps
-        obs = self.task.observe(nxt, self._prev)
+        obs = self.task.observe(nxt, self._prev, outcome["euler"])
         done = terminated | truncated
         reasons = outcome["end_reason"].copy()
         reasons[truncated & ~terminated] = END_REASONS.index("time_limit")
