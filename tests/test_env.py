@@ -322,3 +322,13 @@ def test_optional_flight_time_limit_is_a_failure_and_off_by_default():
         assert not term
     with pytest.raises(ValueError, match="max_flight_time"):
         RocketLandingEnv(failure={"max_flight_time": -1.0})
+
+
+def test_propellant_used_counts_from_the_episode_start_mass():
+    env = RocketLandingEnv()
+    _, info = env.reset(options={"initial_state": {"position": [0, 2500, 0], "velocity": [0, -230, 0],
+                                                   "mass": 33_000.0}})
+    assert info["propellant_used"] == 0.0
+    _, _, _, _, info = env.step(np.array([1.0, 0, 0]))
+    flow = env.config.vehicle.mass_flow(env.config.vehicle.thrust_max)
+    assert info["propellant_used"] == pytest.approx(flow * env.config.dt, rel=1e-9)

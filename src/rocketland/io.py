@@ -11,7 +11,6 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 

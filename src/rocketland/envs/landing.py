@@ -107,6 +107,7 @@ class RocketLandingEnv(gym.Env):
         else:
             state = self.task.sample_initial_state(self.np_random)
         self._state = state[None, :]
+        self._start_mass = float(state[13])
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
         self._track = [state[0:3].copy()]
@@ -137,8 +138,7 @@ class RocketLandingEnv(gym.Env):
         info = {key: value[0] for key, value in s.items()}
         info["mass"] = float(info["mass"])
         return {"state": info, "time": self._steps * self.config.dt,
-                "propellant_used": float(self.config.initial.mass - self._state[0, 13])
-                if self._steps else 0.0}
+                "propellant_used": float(self._start_mass - self._state[0, 13])}
 
     def _episode_outcome(self, outcome) -> dict:
         st = self._state[0]
