@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 import rocketland  # noqa: F401  (registers the env)
 from rocketland.envs import ENV_ID, LandingConfig, RocketLandingEnv, make_vector_env
+from rocketland.envs.task import LandingTask
 from rocketland.physics.constants import STANDARD_GRAVITY
 
 FLAT_VACUUM = {"drag": False, "earth_rotation": False, "gravity": "uniform"}
@@ -332,3 +333,59 @@ def test_propellant_used_counts_from_the_episode_start_mass():
     _, _, _, _, info = env.step(np.array([1.0, 0, 0]))
     flow = env.config.vehicle.mass_flow(env.config.vehicle.thrust_max)
     assert info["propellant_used"] == pytest.approx(flow * env.config.dt, rel=1e-9)
+
+
+def test_tracking_and_terminal_terms_are_off_by_default():
+    env = RocketLandingEnv()
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(3))
+    assert info["reward_terms"]["tracking"] == 0.0 and info["reward_terms"]["terminal"] == 0.0
+
+
+def test_tracking_field_is_a_constant_deceleration_profile_reaching_the_ground_at_v_td():
+    """Flying v_y = v_track_y(y) exactly is a constant deceleration a that arrives at y = 0
+    with speed v_td after t_go = (sqrt(v_td^2 + 2 a y0) - v_td) / a (closed form)."""
+    a, v_td, y0 = 7.0, 1.5, 2000.0
+    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking_deceleration": a,
+                                                         "tracking_touchdown_speed": v_td}))
+
+    def vy(y):
+        return task.tracking_velocity(np.array([[0.0, y, 0.0] + [0.0] * 11]))[0, 1]
+
+    y, t, h = y0, 0.0, 1e-3
+    while y > 0:  # RK4 on dy/dt = v_track_y(y)
+        k1 = vy(y)
+        k2 = vy(y + 0.5 * h * k1)
+        k3 = vy(y + 0.5 * h * k2)
+        k4 = vy(y + h * k3)
+        y_next = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if y_next <= 0:
+            t += h * y / (y - y_next)
+            break
+        y, t = y_next, t + h
+    assert t == pytest.approx((np.sqrt(v_td**2 + 2 * a * y0) - v_td) / a, abs=2e-3)
+    assert vy(0.0) == pytest.approx(-v_td, abs=1e-12)
+    assert (vy(100.0) ** 2 - vy(50.0) ** 2) == pytest.approx(2 * a * 50.0, rel=1e-12)
+
+
+def test_tracking_term_is_the_velocity_error_and_terminal_grades_the_final_state():
+    k, c_v, c_r, ratio, tau_min, a, v_td = 0.02, 1.0, 0.2, 0.5, 3.0, 9.0, 1.0
+    env = RocketLandingEnv(**FLAT_VACUUM, reward={"tracking": k, "terminal_velocity": c_v,
+                                                  "terminal_position": c_r})
+    env.reset(options={"initial_state": {"position": [30.0, 60.0, -40.0], "velocity": [2.0, -25.0, 1.0]}})
+    terminated = False
+    while not terminated:
+        _, reward, terminated, _, info = env.step(np.array([-1.0, 0.0, 0.0]))
+        s = info["state"]
+        r, v = np.asarray(s["position"]), np.asarray(s["velocity"])
+        descent = np.sqrt(v_td**2 + 2 * a * max(r[1], 0.0))
+        tau_h = max(ratio * (descent - v_td) / a, tau_min)
+        v_ref = np.array([-r[0] / tau_h, -descent, -r[2] / tau_h])
+        assert info["reward_terms"]["tracking"] == pytest.approx(-k * np.linalg.norm(v - v_ref), rel=1e-9)
+        assert sum(info["reward_terms"].values()) == pytest.approx(reward, rel=1e-12)
+        if not terminated:
+            assert info["reward_terms"]["terminal"] == 0.0
+    assert info["end_reason"] == "landed_too_fast"
+    expected = -c_v * np.linalg.norm(v + np.array([0.0, v_td, 0.0])) - c_r * np.hypot(r[0], r[2])
+    assert info["reward_terms"]["terminal"] == pytest.approx(expected, rel=1e-9)
+    assert expected < -20.0  # a crash at > 25 m/s is graded, not flat

@@ -149,6 +149,16 @@ class RewardParams:
     also evaluated at the terminal state, which adds a terminal reward Phi(s_T) grading how
     close to the reference a touchdown or a crash was. Off by default (the env's reward is the
     paper's); the training presets switch it on and say so.
+
+    ``tracking > 0`` adds ``R_tracking = -k_t |v - v_track(r)|`` every step, a velocity field
+    that can be flown and that reaches the ground: vertically the constant-deceleration
+    profile ``v_y = -sqrt(v_td^2 + 2 a y)`` (touching down at ``v_td`` after
+    ``t_go = (sqrt(v_td^2 + 2 a y) - v_td) / a``), horizontally ``v_h = -r_h / tau_h`` with
+    ``tau_h = max(c t_go, tau_min)`` so that the offset is flown out before the last metres.
+    Unlike the potential-based term it does not telescope, so hovering costs ``k_t |v_track|``
+    per step and an early crash cannot undercut a landing. ``terminal_velocity`` and
+    ``terminal_position`` grade the state an episode ends in (touchdown or failure), which the
+    paper's flat ``lambda_fail`` does not: ``-c_v |v_T - (0, -v_td, 0)| - c_r |(x_T, z_T)|``.
     """
 
     success: float = 100.0  # lambda_success: paid once when C1 holds at touchdown
@@ -164,11 +174,25 @@ class RewardParams:
     shaping_time_constant: float = 12.0  # s, tau of the reference velocity field -r/tau
     shaping_touchdown_speed: float = 1.0  # m/s, descent speed the field asks for at the pad
     shaping_gamma: float = 0.99  # discount of the potential difference (the agents' gamma)
+    # -- optional velocity-field tracking and graded terminal terms, NOT in the paper (off by
+    #    default; the training configs switch them on, docs/training-notes.md) --
+    tracking: float = 0.0  # per (m/s of |v - v_track(r)|) per step, paid as a penalty
+    tracking_deceleration: float = 9.0  # m/s^2, a of the vertical profile v^2 = v_td^2 + 2 a y
+    tracking_touchdown_speed: float = 1.0  # m/s, v_td: descent speed the field asks at the pad
+    tracking_horizontal_ratio: float = 0.5  # c: horizontal time constant = c * vertical time to go
+    tracking_horizontal_min_time: float = 3.0  # s, floor of that time constant near the ground
+    terminal_velocity: float = 0.0  # per m/s of |v_T - (0, -v_td, 0)| when an episode ends
+    terminal_position: float = 0.0  # per m of horizontal miss |(x_T, z_T)| when an episode ends
 
     def __post_init__(self) -> None:
         owner = "RewardParams"
         require_fields(self, {"shaping": (0.0, 1e3), "shaping_time_constant": (0.1, 1e3),
                               "shaping_touchdown_speed": (0.0, 100.0), "shaping_gamma": (0.0, 1.0),
+                              "tracking": (0.0, 1e3), "tracking_deceleration": (0.1, 100.0),
+                              "tracking_touchdown_speed": (0.0, 100.0),
+                              "tracking_horizontal_ratio": (0.01, 100.0),
+                              "tracking_horizontal_min_time": (0.01, 1e3),
+                              "terminal_velocity": (0.0, 1e3), "terminal_position": (0.0, 1e3),
                               **dict.fromkeys(("success", "fail", "fuel", "position", "velocity", "angle"),
                                               (0.0, 1e6))})
         for name in ("position_sigma", "angle_sigma_deg"):

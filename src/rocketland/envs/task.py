@@ -187,6 +187,7 @@ class LandingTask:
         terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
                                   terminated & ~success)
         terms["shaping"] = self.shaping_term(states, nxt)
+        terms["tracking"], terms["terminal"] = self.tracking_terms(nxt, terminated)
         reward = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
                    "burn_fraction": burn_fraction, "euler": euler}
@@ -269,6 +270,34 @@ class LandingTask:
         if rw.shaping == 0.0:
             return np.zeros(before.shape[0])
         return rw.shaping_gamma * self.shaping_potential(after) - self.shaping_potential(before)
+
+    def tracking_velocity(self, states: np.ndarray) -> np.ndarray:
+        """``v_track(r)`` of :class:`~rocketland.envs.config.RewardParams` (launch frame, m/s)."""
+        rw = self.config.reward
+        a, v_td = rw.tracking_deceleration, rw.tracking_touchdown_speed
+        height = np.maximum(states[:, 1], 0.0)
+        descent = np.sqrt(v_td**2 + 2.0 * a * height)
+        time_to_go = (descent - v_td) / a
+        tau_h = np.maximum(rw.tracking_horizontal_ratio * time_to_go, rw.tracking_horizontal_min_time)
+        v = -states[:, 0:3] / tau_h[:, None]
+        v[:, 1] = -descent
+        return v
+
+    def tracking_terms(self, states: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_tracking, R_terminal)``; zeros where their constants are 0 (the paper's reward)."""
+        rw = self.config.reward
+        n = states.shape[0]
+        tracking = np.zeros(n)
+        if rw.tracking > 0.0:
+            tracking = -rw.tracking * np.linalg.norm(states[:, 3:6] - self.tracking_velocity(states), axis=1)
+        terminal = np.zeros(n)
+        if (rw.terminal_velocity > 0.0 or rw.terminal_position > 0.0) and np.any(terminated):
+            velocity_error = states[:, 3:6].copy()
+            velocity_error[:, 1] += rw.tracking_touchdown_speed
+            miss = np.hypot(states[:, 0], states[:, 2])
+            graded = rw.terminal_velocity * np.linalg.norm(velocity_error, axis=1) + rw.terminal_position * miss
+            terminal = np.where(terminated, -graded, 0.0)
+        return tracking, terminal
 
     # -- reporting ------------------------------------------------------------------------------------
     @staticmethod
