@@ -177,3 +177,33 @@ def test_fractional_update_ratio_spreads_updates_evenly():
     assert [updates_due(0.25, 0, g, 1) for g in range(1, 9)] == [0, 0, 1, 0, 0, 0, 1, 0]
     total = sum(updates_due(0.3, 100, g, 4) for g in range(4, 1004, 4))
     assert total == int(0.3 * (1000 - 100 + 4))  # floor(u (g - ls + n)) at the last step
+
+
+def test_export_policy_from_a_checkpoint_matches_the_final_policy_and_records_training(tmp_path, capsys):
+    """export-policy on the last checkpoint gives the same actions as the run's own final
+    policy, a training record with the run's counters, and one progress row per episode."""
+    cfg = small_config("td3", 800)
+    run_dir = tmp_path / "run"
+    summary = Trainer(cfg, run_dir, progress=False, tensorboard=False).train()
+    out = tmp_path / "shipped" / "td3.json"
+    assert main(["export-policy", "--run-dir", str(run_dir), "--out", str(out)]) == 0
+    exported, final = load_policy(out), load_policy(run_dir)
+    obs = np.random.default_rng(0).uniform(-1, 1, (16, exported.obs_dim)).astype(np.float32)
+    np.testing.assert_array_equal(exported(obs), final(obs))
+    record = json.loads(out.read_text())["training"]
+    assert record["env_steps"] == summary["global_step"] == 800
+    assert record["episodes"] == summary["episodes"] == 4  # Pendulum: 200-step episodes
+    assert record["seed"] == 7 and record["algo"] == "td3" and record["wall_clock_s"] > 0
+    assert record["config"]["run"]["env_id"] == "Pendulum-v1"
+    with (out.parent / "td3_progress.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4]
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800]
+    from rocketland.plots import read_training_log
+
+    from_metrics = read_training_log(run_dir / "metrics.csv")
+    np.testing.assert_allclose(from_metrics["episodic_return"], [float(r["episodic_return"]) for r in rows])
+    assert main(["export-policy", "--run-dir", str(run_dir), "--out", str(tmp_path / "x.txt")]) == 2
+    assert "must name a .json" in capsys.readouterr().err
+    assert main(["export-policy", "--run-dir", str(tmp_path / "nothing"), "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err

@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = (
     "rocketland.commands.train",
     "rocketland.commands.evaluate",
+    "rocketland.commands.export",
 )
 
 

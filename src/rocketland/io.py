@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import json
 import os
 import tempfile
@@ -62,3 +64,23 @@ def to_jsonable(value: Any) -> Any:
 
 def atomic_write_json(path: str | Path, data: Any) -> None:
     atomic_write_text(path, json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n")
+
+
+def progress_rows(metrics_csv: str | Path, limit: int | None = None) -> list[tuple]:
+    """``(episode, global_step, return, length, success_rate)`` per finished episode, from a
+    run's long-format ``metrics.csv`` (its first ``limit`` bytes when given)."""
+    with open(metrics_csv, "rb") as fh:
+        text = fh.read(limit if limit is not None else -1).decode("utf-8", errors="replace")
+    rows: list[list] = []
+    for line in text.splitlines()[1:]:
+        parts = line.split(",")
+        if len(parts) != 3:
+            continue
+        step, tag, value = parts
+        if tag == "charts/episodic_return":
+            rows.append([len(rows) + 1, int(step), float(value), math.nan, math.nan])
+        elif tag == "charts/episodic_length" and rows:
+            rows[-1][3] = float(value)
+        elif tag == "charts/success_rate" and rows:
+            rows[-1][4] = float(value)
+    return [tuple(r) for r in rows]

@@ -123,7 +123,16 @@ def plot_case(result, path: Path, quantity: str, case: int) -> Path:
 
 
 def read_training_log(path: Path) -> dict[str, np.ndarray]:
-    """Columns of a training ``progress.csv`` as float arrays (blank cells as NaN)."""
+    """Columns of a training ``progress.csv`` as float arrays (blank cells as NaN); a run's
+    long-format ``metrics.csv`` (``global_step,tag,value``) is read as its episode rows."""
+    with open(path, newline="") as fh:
+        header = fh.readline().strip()
+    if header == "global_step,tag,value":
+        from rocketland.io import progress_rows
+
+        rows_ = np.asarray(progress_rows(path), dtype=float).reshape(-1, 5)
+        keys = ("episode", "global_step", "episodic_return", "episodic_length", "success_rate")
+        return {k: rows_[:, i] for i, k in enumerate(keys)} if len(rows_) else {}
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:

@@ -51,7 +51,7 @@ from rocketland.agents.buffer import ReplayBuffer
 from rocketland.agents.config import TrainConfig, config_from_dict
 from rocketland.agents.core import OffPolicyAgent, make_agent
 from rocketland.agents.policy import atomic_save_safetensors, load_safetensors, save_policy
-from rocketland.io import atomic_write, atomic_write_bytes
+from rocketland.io import atomic_write, atomic_write_bytes, progress_rows
 
 CHECKPOINT_FORMAT = "rocketland-checkpoint/1"
 SUCCESS_WINDOW = 100  # episodes in the rolling success rate
@@ -277,6 +277,58 @@ def load_checkpoint(run_dir: str | Path) -> Checkpoint:
     return Checkpoint(state, tensors, replay)
 
 
+def machine_description() -> dict[str, Any]:
+    """Where a run trained: recorded in checkpoints and next to exported weights."""
+    import platform
+
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+
+
+def training_record(cfg: TrainConfig, global_step: int, episodes: int, num_updates: int,
+                    wall_clock_s: float, machine: dict[str, Any],
+                    last_eval: dict[str, float]) -> dict[str, Any]:
+    """How a policy was trained: stored in ``policy.json`` under ``"training"``."""
+    return {"algo": cfg.agent.algo, "seed": cfg.run.seed, "env_steps": int(global_step),
+            "episodes": int(episodes), "gradient_updates": int(num_updates),
+            "wall_clock_s": round(float(wall_clock_s), 1), "machine": machine,
+            "last_eval": dict(last_eval), "config": cfg.to_dict()}
+
+
+def export_policy(run_dir: str | Path, out: str | Path) -> Path:
+    """Write the policy of ``run_dir``'s latest checkpoint to ``out`` (``NAME.json`` +
+    ``NAME.safetensors``, with the training record), plus ``NAME_progress.csv``: one row per
+    finished training episode up to that checkpoint (for Fig. 3). Works on a running run:
+    it reads only the verified checkpoint and the metrics rows it covers."""
+    run_dir, out = Path(run_dir), Path(out)
+    if out.suffix != ".json":
+        raise ValueError(f"--out must name a .json policy file, got {out}")
+    ckpt = load_checkpoint(run_dir)
+    try:
+        cfg = config_from_dict(ckpt.state["config"])
+        state = ckpt.state
+        env = gym.make(cfg.run.env_id, **cfg.env_kwargs)
+        obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+        low, high = env.action_space.low, env.action_space.high
+        env.close()
+        agent = make_agent(obs_dim, act_dim, cfg.agent, "cpu", cfg.run.seed)
+        agent.load_state_tensors(ckpt.tensors)
+        record = training_record(cfg, state["global_step"], state["episodes"], agent.num_updates,
+                                 state.get("wall_clock_s", float("nan")), state.get("machine", {}),
+                                 state.get("last_eval", {}))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
+    out.parent.mkdir(parents=True, exist_ok=True)
+    path = save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
+                       action_low=low, action_high=high, training=record, stem=out.stem)
+    progress = progress_rows(run_dir / "metrics.csv", int(state["csv_offset"]))
+    lines = ["episode,global_step,episodic_return,episodic_length,success_rate"]
+    lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in progress]
+    atomic_write_bytes(out.parent / f"{out.stem}_progress.csv", ("\n".join(lines) + "\n").encode())
+    return path
+
+
 # ---------------------------------------------------------------------------------------
 # the trainer
 
@@ -321,6 +373,8 @@ class Trainer:
         self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.last_eval: dict[str, float] = {}
+        self.wall_clock_before = 0.0  # s of training in earlier processes (resumed runs)
+        self._process_start = time.perf_counter()
         csv_offset = None
         if _checkpoint is not None:
             csv_offset = self._restore(_checkpoint)
@@ -354,6 +408,7 @@ class Trainer:
             self.recent_success.extend(float(x) for x in s["recent_success"])
             self.recent_return.extend(float(x) for x in s["recent_return"])
             self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
+            self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
             self.rng.bit_generator.state = s["rng"]["numpy"]
             version, internal, gauss = s["rng"]["python"]
             random.setstate((version, tuple(internal), gauss))
@@ -378,6 +433,8 @@ class Trainer:
             "episodes": self.episodes,
             "num_updates": self.agent.num_updates,
             "num_threads": self.num_threads,
+            "wall_clock_s": self.wall_clock_s(),
+            "machine": machine_description(),
             "recent_success": list(self.recent_success),
             "recent_return": list(self.recent_return),
             "last_eval": self.last_eval,
@@ -399,6 +456,10 @@ class Trainer:
             if old.is_dir() and old.name != ckpt_dir.name:
                 shutil.rmtree(old, ignore_errors=True)
         return ckpt_dir
+
+    def wall_clock_s(self) -> float:
+        """Seconds this run has trained, summed over every process that resumed it."""
+        return self.wall_clock_before + time.perf_counter() - self._process_start
 
     # --- the loop --------------------------------------------------------------------------
     def _start_segment(self) -> np.ndarray:
@@ -485,7 +546,10 @@ class Trainer:
             self._run_eval()  # always end with an evaluation of the final policy
         self.save_checkpoint()
         save_policy(self.agent, self.run_dir, env_id=run.env_id, env_kwargs=self.cfg.env_kwargs,
-                    action_low=self.scaler.low, action_high=self.scaler.high)
+                    action_low=self.scaler.low, action_high=self.scaler.high,
+                    training=training_record(self.cfg, self.global_step, self.episodes,
+                                             self.agent.num_updates, self.wall_clock_s(),
+                                             machine_description(), self.last_eval))
         self.log.close()
         self.envs.close()
         self.eval_envs.close()
@@ -509,4 +573,4 @@ def train(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any) -> dict[str, Any
     return Trainer(cfg, run_dir, **kwargs).train()
 
 
-__all__ = ["Trainer", "evaluate", "load_checkpoint", "make_vector_env", "train"]
+__all__ = ["Trainer", "evaluate", "export_policy", "load_checkpoint", "make_vector_env", "train"]

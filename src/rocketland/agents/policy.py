@@ -43,13 +43,15 @@ def load_safetensors(path: Path) -> dict[str, torch.Tensor]:
 
 def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
                 env_kwargs: dict[str, Any], action_low: np.ndarray,
-                action_high: np.ndarray) -> Path:
-    """Write ``run_dir/policy.safetensors`` and ``run_dir/policy.json``; returns the json path."""
+                action_high: np.ndarray, training: dict[str, Any] | None = None,
+                stem: str = "policy") -> Path:
+    """Write ``run_dir/STEM.safetensors`` and ``run_dir/STEM.json`` (with ``training``, the
+    record of how it was trained, when given); returns the json path."""
     run_dir = Path(run_dir)
     tensors = {f"{name}.{k}": v.detach().cpu()
                for name, module in agent.policy_modules().items()
                for k, v in module.state_dict().items()}
-    atomic_save_safetensors(tensors, run_dir / "policy.safetensors")
+    atomic_save_safetensors(tensors, run_dir / f"{stem}.safetensors")
     meta = {
         "format": POLICY_FORMAT,
         "algo": agent.algo,
@@ -60,11 +62,13 @@ def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
         "action_high": np.asarray(action_high, dtype=float).tolist(),
         "env_id": env_id,
         "env_kwargs": env_kwargs,
-        "weights": "policy.safetensors",
+        "weights": f"{stem}.safetensors",
         "selection_rule": ("actor of the pair whose own critic values its action higher"
                            if agent.algo == "sd3" else "single actor"),
     }
-    path = run_dir / "policy.json"
+    if training is not None:
+        meta["training"] = training
+    path = run_dir / f"{stem}.json"
     atomic_write_bytes(path, (json.dumps(meta, indent=2) + "\n").encode())
     return path
 

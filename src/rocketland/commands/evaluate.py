@@ -22,7 +22,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the case generator (default 0)")
     p.add_argument("--out", type=Path, default=Path("results"), help="output directory (default ./results)")
     p.add_argument("--training-runs", type=Path, nargs="*", default=None, metavar="RUN_DIR",
-                   help="training run directories whose progress.csv feed Fig. 3")
+                   help="training run directories whose metrics.csv feed Fig. 3")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -60,15 +60,16 @@ def _training_logs(run_dirs) -> dict[str, list[Path]]:
 
     logs: dict[str, list[Path]] = {}
     for d in run_dirs:
-        csv_path = Path(d) / "progress.csv"
+        csv_path = Path(d) / "metrics.csv"
         if not csv_path.exists():
             raise FileNotFoundError(f"{csv_path} does not exist (is {d} a training run directory?)")
         algo = Path(d).name
         meta = Path(d) / "config.json"
         if meta.exists():
             try:
-                algo = json.loads(meta.read_text()).get("algo", algo)
-            except json.JSONDecodeError:
+                config = json.loads(meta.read_text())
+                algo = (config.get("agent") or {}).get("algo", algo)
+            except (json.JSONDecodeError, AttributeError):
                 pass
         logs.setdefault(algo, []).append(csv_path)
     return logs
