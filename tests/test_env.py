@@ -340,6 +340,24 @@ def test_tracking_and_terminal_terms_are_off_by_default():
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(3))
     assert info["reward_terms"]["tracking"] == 0.0 and info["reward_terms"]["terminal"] == 0.0
+    assert info["reward_terms"]["attitude"] == 0.0
+
+
+def test_attitude_term_is_tilt_and_rate():
+    k_tilt, k_rate = 0.3, 0.7
+    env = RocketLandingEnv(**FLAT_VACUUM, reward={"attitude_tilt": k_tilt, "attitude_rate": k_rate})
+    for pitch, yaw in ((-90.0, 0.0), (-70.0, 0.0), (-90.0, 12.0), (-80.0, 7.0)):
+        env.reset(options={"initial_state": {"position": [0, 1000, 0], "velocity": [0, -50, 0],
+                                             "euler_deg": [pitch, yaw, 0.0],
+                                             "angular_velocity": [0.0, 0.05, -0.02]}})
+        _, _, _, _, info = env.step(np.zeros(3))
+        s = info["state"]
+        phi, psi = np.radians(s["euler_deg"][0]), np.radians(s["euler_deg"][1])
+        # body x axis in launch axes for the (pitch phi, yaw psi) sequence: y component
+        # sin(phi') cos(psi) with phi' = -phi; tilt = its arc cosine (independent of roll)
+        up = -np.sin(phi) * np.cos(psi)
+        expected = -k_tilt * np.arccos(up) - k_rate * np.linalg.norm(s["angular_velocity"])
+        assert info["reward_terms"]["attitude"] == pytest.approx(expected, rel=1e-6, abs=1e-9)
 
 
 def test_tracking_field_is_a_constant_deceleration_profile_reaching_the_ground_at_v_td():
@@ -380,7 +398,9 @@ def test_tracking_term_is_the_velocity_error_and_terminal_grades_the_final_state
         r, v = np.asarray(s["position"]), np.asarray(s["velocity"])
         descent = np.sqrt(v_td**2 + 2 * a * max(r[1], 0.0))
         tau_h = max(ratio * (descent - v_td) / a, tau_min)
-        v_ref = np.array([-r[0] / tau_h, -descent, -r[2] / tau_h])
+        v_h = np.array([-r[0], -r[2]]) / tau_h
+        v_h *= min(1.0, 0.25 * descent / np.linalg.norm(v_h))  # tracking_horizontal_cap
+        v_ref = np.array([v_h[0], -descent, v_h[1]])
         assert info["reward_terms"]["tracking"] == pytest.approx(-k * np.linalg.norm(v - v_ref), rel=1e-9)
         assert sum(info["reward_terms"].values()) == pytest.approx(reward, rel=1e-12)
         if not terminated:

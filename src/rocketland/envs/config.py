@@ -154,11 +154,17 @@ class RewardParams:
     that can be flown and that reaches the ground: vertically the constant-deceleration
     profile ``v_y = -sqrt(v_td^2 + 2 a y)`` (touching down at ``v_td`` after
     ``t_go = (sqrt(v_td^2 + 2 a y) - v_td) / a``), horizontally ``v_h = -r_h / tau_h`` with
-    ``tau_h = max(c t_go, tau_min)`` so that the offset is flown out before the last metres.
+    ``tau_h = max(c t_go, tau_min)`` so that the offset is flown out before the last metres,
+    its magnitude capped at ``cap |v_y|`` (a learner that lags behind the field is not asked
+    for a flat, high-tilt dash; near the pad the field is vertical).
     Unlike the potential-based term it does not telescope, so hovering costs ``k_t |v_track|``
     per step and an early crash cannot undercut a landing. ``terminal_velocity`` and
     ``terminal_position`` grade the state an episode ends in (touchdown or failure), which the
     paper's flat ``lambda_fail`` does not: ``-c_v |v_T - (0, -v_td, 0)| - c_r |(x_T, z_T)|``.
+    ``attitude_tilt`` and ``attitude_rate`` add ``R_attitude = -k_tilt theta - k_rate |omega|``
+    (tilt of the body axis from the vertical in rad, body rates in rad/s), as in Gaudet et
+    al.'s 6-DOF landing reward: they keep a learner from buying horizontal acceleration with
+    tilts it cannot stop.
     """
 
     success: float = 100.0  # lambda_success: paid once when C1 holds at touchdown
@@ -181,6 +187,9 @@ class RewardParams:
     tracking_touchdown_speed: float = 1.0  # m/s, v_td: descent speed the field asks at the pad
     tracking_horizontal_ratio: float = 0.5  # c: horizontal time constant = c * vertical time to go
     tracking_horizontal_min_time: float = 3.0  # s, floor of that time constant near the ground
+    tracking_horizontal_cap: float = 0.25  # |v_h| <= cap |v_y| of the field: never flatter than ~14 deg
+    attitude_tilt: float = 0.0  # per rad of tilt from upright per step, paid as a penalty
+    attitude_rate: float = 0.0  # per rad/s of body rate |omega| per step, paid as a penalty
     terminal_velocity: float = 0.0  # per m/s of |v_T - (0, -v_td, 0)| when an episode ends
     terminal_position: float = 0.0  # per m of horizontal miss |(x_T, z_T)| when an episode ends
 
@@ -192,6 +201,8 @@ class RewardParams:
                               "tracking_touchdown_speed": (0.0, 100.0),
                               "tracking_horizontal_ratio": (0.01, 100.0),
                               "tracking_horizontal_min_time": (0.01, 1e3),
+                              "tracking_horizontal_cap": (0.0, 1e6),
+                              "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),
                               "terminal_velocity": (0.0, 1e3), "terminal_position": (0.0, 1e3),
                               **dict.fromkeys(("success", "fail", "fuel", "position", "velocity", "angle"),
                                               (0.0, 1e6))})

@@ -188,6 +188,7 @@ class LandingTask:
                                   terminated & ~success)
         terms["shaping"] = self.shaping_term(states, nxt)
         terms["tracking"], terms["terminal"] = self.tracking_terms(nxt, terminated)
+        terms["attitude"] = self.attitude_term(nxt)
         reward = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
                    "burn_fraction": burn_fraction, "euler": euler}
@@ -280,8 +281,22 @@ class LandingTask:
         time_to_go = (descent - v_td) / a
         tau_h = np.maximum(rw.tracking_horizontal_ratio * time_to_go, rw.tracking_horizontal_min_time)
         v = -states[:, 0:3] / tau_h[:, None]
+        v[:, 1] = 0.0
+        speed_h = np.linalg.norm(v, axis=1)
+        cap = rw.tracking_horizontal_cap * descent
+        v *= (np.minimum(speed_h, cap) / np.maximum(speed_h, 1e-12))[:, None]
         v[:, 1] = -descent
         return v
+
+    def attitude_term(self, states: np.ndarray) -> np.ndarray:
+        """``-k_tilt theta - k_rate |omega|``; ``theta`` is the angle of the body axis from the
+        vertical (0 when upright)."""
+        rw = self.config.reward
+        if rw.attitude_tilt == 0.0 and rw.attitude_rate == 0.0:
+            return np.zeros(states.shape[0])
+        nose_up = -quat_to_matrix(states[:, 6:10])[:, 1, 0]  # body x points to the tail
+        theta = np.arccos(np.clip(nose_up, -1.0, 1.0))
+        return -rw.attitude_tilt * theta - rw.attitude_rate * np.linalg.norm(states[:, 10:13], axis=1)
 
     def tracking_terms(self, states: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(R_tracking, R_terminal)``; zeros where their constants are 0 (the paper's reward)."""
