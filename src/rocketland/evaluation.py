@@ -24,7 +24,8 @@ import numpy as np
 from rocketland.envs import ENV_ID, LandingConfig, LandingTask
 
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
-REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle", "shaping", "tracking", "terminal", "attitude")
+REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle",  # the paper's
+                "shaping", "tracking", "terminal", "attitude")  # optional, off by default
 SHIPPED_POLICIES = ("sd3", "td3", "ddpg")
 CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"
