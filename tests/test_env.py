@@ -409,3 +409,24 @@ def test_tracking_term_is_the_velocity_error_and_terminal_grades_the_final_state
     expected = -c_v * np.linalg.norm(v + np.array([0.0, v_td, 0.0])) - c_r * np.hypot(r[0], r[2])
     assert info["reward_terms"]["terminal"] == pytest.approx(expected, rel=1e-9)
     assert expected < -20.0  # a crash at > 25 m/s is graded, not flat
+
+
+def test_attitude_target_tilts_toward_the_field_within_its_limit():
+    """On the field the target is the vertical; off it, the target leans towards the velocity
+    correction, never more than the set limit (independent construction from the field)."""
+    tau_a, limit = 2.0, 20.0
+    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking": 0.02, "attitude_tilt": 1.0,
+                                                         "attitude_target_time": tau_a,
+                                                         "attitude_target_max_tilt_deg": limit}))
+    state = np.zeros((3, 14))
+    state[:, 0:3] = [[200.0, 1500.0, -100.0]] * 3
+    v_track = task.tracking_velocity(state[:1])[0]
+    state[0, 3:6] = v_track  # on the field
+    state[1, 3:6] = v_track + [1.0, 0.0, -0.5]  # slightly off: below the tilt limit
+    state[2, 3:6] = v_track + [60.0, 0.0, 0.0]  # far off: the limit binds
+    target = task.attitude_target(state)
+    np.testing.assert_allclose(target[0], [0.0, 1.0, 0.0], atol=1e-12)
+    d = np.array([-1.0, 0.0, 0.5]) / tau_a + [0.0, STANDARD_GRAVITY, 0.0]
+    np.testing.assert_allclose(target[1], d / np.linalg.norm(d), rtol=1e-12)
+    assert np.degrees(np.arccos(target[2, 1])) == pytest.approx(limit, abs=1e-9)
+    assert target[2, 0] < 0 and abs(target[2, 2]) < 1e-12

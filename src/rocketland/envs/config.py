@@ -164,7 +164,11 @@ class RewardParams:
     ``attitude_tilt`` and ``attitude_rate`` add ``R_attitude = -k_tilt theta - k_rate |omega|``
     (tilt of the body axis from the vertical in rad, body rates in rad/s), as in Gaudet et
     al.'s 6-DOF landing reward: they keep a learner from buying horizontal acceleration with
-    tilts it cannot stop.
+    tilts it cannot stop. With ``attitude_target_time`` tau_a > 0, theta is instead the angle
+    between the body axis and the thrust direction that would steer onto the field,
+    ``(v_track - v)/tau_a + g y_hat`` tilted at most ``attitude_target_max_tilt_deg``: the
+    attitude loop then gets a direct signal, instead of one through two more integrations
+    (tilt -> horizontal velocity -> position).
     """
 
     success: float = 100.0  # lambda_success: paid once when C1 holds at touchdown
@@ -190,6 +194,9 @@ class RewardParams:
     tracking_horizontal_cap: float = 0.25  # |v_h| <= cap |v_y| of the field: never flatter than ~14 deg
     attitude_tilt: float = 0.0  # per rad of tilt from upright per step, paid as a penalty
     attitude_rate: float = 0.0  # per rad/s of body rate |omega| per step, paid as a penalty
+    attitude_target_time: float = 0.0  # s, tau_a > 0: tilt is measured from the field's thrust
+    #   direction (v_track - v)/tau_a + g y_hat instead of from the vertical; 0 = vertical
+    attitude_target_max_tilt_deg: float = 20.0  # that direction is kept within this of vertical
     terminal_velocity: float = 0.0  # per m/s of |v_T - (0, -v_td, 0)| when an episode ends
     terminal_position: float = 0.0  # per m of horizontal miss |(x_T, z_T)| when an episode ends
 
@@ -203,6 +210,8 @@ class RewardParams:
                               "tracking_horizontal_min_time": (0.01, 1e3),
                               "tracking_horizontal_cap": (0.0, 1e6),
                               "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),
+                              "attitude_target_time": (0.0, 1e3),
+                              "attitude_target_max_tilt_deg": (0.0, 89.0),
                               "terminal_velocity": (0.0, 1e3), "terminal_position": (0.0, 1e3),
                               **dict.fromkeys(("success", "fail", "fuel", "position", "velocity", "angle"),
                                               (0.0, 1e6))})

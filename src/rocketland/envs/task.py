@@ -11,6 +11,7 @@ import numpy as np
 
 from rocketland.envs.config import LandingConfig, gaussian_density
 from rocketland.physics import initial_state
+from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.frames import quat_to_euler, quat_to_matrix
 
 ACTION_DIM = 3
@@ -294,9 +295,26 @@ class LandingTask:
         rw = self.config.reward
         if rw.attitude_tilt == 0.0 and rw.attitude_rate == 0.0:
             return np.zeros(states.shape[0])
-        nose_up = -quat_to_matrix(states[:, 6:10])[:, 1, 0]  # body x points to the tail
-        theta = np.arccos(np.clip(nose_up, -1.0, 1.0))
+        nose = -quat_to_matrix(states[:, 6:10])[:, :, 0]  # body x points to the tail
+        if rw.attitude_target_time > 0.0:
+            target = self.attitude_target(states)
+            theta = np.arccos(np.clip(np.sum(nose * target, axis=1), -1.0, 1.0))
+        else:
+            theta = np.arccos(np.clip(nose[:, 1], -1.0, 1.0))
         return -rw.attitude_tilt * theta - rw.attitude_rate * np.linalg.norm(states[:, 10:13], axis=1)
+
+    def attitude_target(self, states: np.ndarray) -> np.ndarray:
+        """Unit thrust direction ``(v_track - v)/tau_a + g y_hat``, at most
+        ``attitude_target_max_tilt_deg`` from the vertical (launch frame)."""
+        rw = self.config.reward
+        d = (self.tracking_velocity(states) - states[:, 3:6]) / rw.attitude_target_time
+        d[:, 1] = np.maximum(d[:, 1] + STANDARD_GRAVITY, 1e-3)  # thrust never points down
+        horizontal = np.hypot(d[:, 0], d[:, 2])
+        limit = np.tan(np.radians(rw.attitude_target_max_tilt_deg)) * d[:, 1]
+        scale = np.minimum(1.0, limit / np.maximum(horizontal, 1e-12))
+        d[:, 0] *= scale
+        d[:, 2] *= scale
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def tracking_terms(self, states: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(R_tracking, R_terminal)``; zeros where their constants are 0 (the paper's reward)."""
