@@ -430,3 +430,22 @@ def test_attitude_target_tilts_toward_the_field_within_its_limit():
     np.testing.assert_allclose(target[1], d / np.linalg.norm(d), rtol=1e-12)
     assert np.degrees(np.arccos(target[2, 1])) == pytest.approx(limit, abs=1e-9)
     assert target[2, 0] < 0 and abs(target[2, 2]) < 1e-12
+
+
+def test_low_start_curriculum_is_off_by_default_and_draws_consistent_low_starts():
+    rng = np.random.default_rng(0)
+    default = LandingTask(LandingConfig())
+    assert all(default.sample_initial_state(rng)[1] == 2500.0 for _ in range(50))
+    task = LandingTask(LandingConfig.from_kwargs(initial={"low_start_fraction": 0.5,
+                                                          "low_start_altitude": (100.0, 1000.0),
+                                                          "low_start_speed_factor": (0.8, 1.1)}))
+    starts = np.array([task.sample_initial_state(rng) for _ in range(2000)])
+    low = starts[:, 1] < 2500.0
+    assert 0.45 < low.mean() < 0.55
+    y, vy = starts[low, 1], starts[low, 4]
+    assert y.min() >= 100.0 and y.max() <= 1000.0
+    factor = -vy / np.sqrt(2 * 9.0 * y)
+    assert factor.min() >= 0.8 - 1e-12 and factor.max() <= 1.1 + 1e-12
+    assert np.all(np.abs(starts[low, 0]) <= 500.0 * y / 2500.0 + 1e-9)
+    with pytest.raises(ValueError, match="low_start_fraction"):
+        LandingConfig.from_kwargs(initial={"low_start_fraction": 1.5})

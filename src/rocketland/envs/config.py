@@ -36,6 +36,16 @@ class InitialStateRanges:
         angular_velocity: rad/s, body rates at start; the paper gives none, zero is the
             natural reading.
         mass: kg, start mass (Table 1).
+        low_start_fraction: share of episodes that start lower on the way down instead (a
+            training curriculum, NOT the paper's distribution; 0 by default, and evaluation
+            always uses Table 2). Such a start draws its height uniformly in
+            ``low_start_altitude``, scales the Table-2 horizontal offsets by height/altitude,
+            and descends at ``low_start_speed_factor`` (uniform) times ``sqrt(2 a y)``, the
+            speed of a constant-deceleration descent (a = 9 m/s^2; the Table-2 start,
+            230 m/s at 2.5 km, has a = 10.6). It lets a learner see many more touchdowns
+            per env step than full descents give.
+        low_start_altitude: m, (low, high) height range of those starts.
+        low_start_speed_factor: (low, high) of their descent-speed factor.
     """
 
     x_range: tuple[float, float] = (-500.0, 500.0)
@@ -49,11 +59,15 @@ class InitialStateRanges:
     roll_deg: float = 0.0
     angular_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mass: float = 35_000.0
+    low_start_fraction: float = 0.0
+    low_start_altitude: tuple[float, float] = (30.0, 2500.0)
+    low_start_speed_factor: tuple[float, float] = (0.7, 1.2)
 
     def __post_init__(self) -> None:
         owner = "InitialStateRanges"
+        require_fields(self, {"low_start_fraction": (0.0, 1.0)})
         for name in ("x_range", "z_range", "vx_range", "vz_range", "pitch_range_deg",
-                     "yaw_range_deg"):
+                     "yaw_range_deg", "low_start_altitude", "low_start_speed_factor"):
             low, high = getattr(self, name)
             _require(owner, name + "[0]", low, -1e5, 1e5)
             _require(owner, name + "[1]", high, low, 1e5)

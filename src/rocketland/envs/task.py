@@ -22,6 +22,7 @@ POSITION_SCALE = np.array([500.0, 2500.0, 500.0])
 VELOCITY_SCALE = np.array([50.0, 250.0, 50.0])
 RATE_SCALE = 0.5  # rad/s
 OBS_BOUND = 10.0
+LOW_START_DECELERATION = 9.0  # m/s^2, profile of InitialStateRanges' low starts
 STATE_KEYS = ("position", "velocity", "euler_deg", "angular_velocity", "mass")
 
 END_REASONS = (
@@ -65,10 +66,16 @@ class LandingTask:
 
     # -- start states -----------------------------------------------------------------------------
     def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
-        """One Table-2 start state; the random draws, in order: x, z, vx, vz, phi, psi."""
+        """One Table-2 start state; the random draws, in order: x, z, vx, vz, phi, psi (then,
+        only with ``low_start_fraction > 0``: the coin, height and speed factor of a low start)."""
         x, z, vx, vz, phi, psi = rng.uniform(self._lows, self._highs)
         init = self.config.initial
-        return initial_state([x, init.altitude, z], [vx, init.vy, vz],
+        y, vy = init.altitude, init.vy
+        if init.low_start_fraction > 0.0 and rng.uniform() < init.low_start_fraction:
+            y = rng.uniform(*init.low_start_altitude)
+            x, z = x * y / init.altitude, z * y / init.altitude
+            vy = -rng.uniform(*init.low_start_speed_factor) * np.sqrt(2.0 * LOW_START_DECELERATION * y)
+        return initial_state([x, y, z], [vx, vy, vz],
                              euler_deg=[phi, psi, init.roll_deg],
                              angular_velocity=init.angular_velocity, mass=init.mass)
 
