@@ -207,3 +207,13 @@ def test_export_policy_from_a_checkpoint_matches_the_final_policy_and_records_tr
     assert "must name a .json" in capsys.readouterr().err
     assert main(["export-policy", "--run-dir", str(tmp_path / "nothing"), "--out", str(out)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_evaluation_during_training_drops_the_start_curriculum():
+    from rocketland.training import evaluation_env_kwargs
+
+    kwargs = {"observation": "paper", "initial": {"low_start_fraction": 0.5, "vy": -200.0}}
+    assert evaluation_env_kwargs(kwargs) == {"observation": "paper",
+                                             "initial": {"low_start_fraction": 0.0, "vy": -200.0}}
+    assert kwargs["initial"]["low_start_fraction"] == 0.5  # not modified in place
+    assert evaluation_env_kwargs({"observation": "paper"}) == {"observation": "paper"}

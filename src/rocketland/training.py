@@ -75,6 +75,15 @@ def make_vector_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any]) -> g
         raise ValueError(f"cannot make environment {env_id!r}: {exc}") from exc
 
 
+def evaluation_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The training env's kwargs without a start-state curriculum: evaluations during training
+    fly the task's own start distribution (for the rocket, Table 2)."""
+    initial = env_kwargs.get("initial")
+    if not isinstance(initial, dict) or "low_start_fraction" not in initial:
+        return env_kwargs
+    return {**env_kwargs, "initial": {**initial, "low_start_fraction": 0.0}}
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -356,7 +365,7 @@ class Trainer:
         self.rng = np.random.default_rng(run.seed)
 
         self.envs = make_vector_env(run.env_id, run.num_envs, cfg.env_kwargs)
-        self.eval_envs = make_vector_env(run.env_id, run.eval_episodes, cfg.env_kwargs)
+        self.eval_envs = make_vector_env(run.env_id, run.eval_episodes, evaluation_env_kwargs(cfg.env_kwargs))
         obs_space, act_space = self.envs.single_observation_space, self.envs.single_action_space
         if len(obs_space.shape) != 1:
             raise ValueError(f"need a flat observation vector, got shape {obs_space.shape}")
