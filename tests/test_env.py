@@ -449,3 +449,15 @@ def test_low_start_curriculum_is_off_by_default_and_draws_consistent_low_starts(
     assert np.all(np.abs(starts[low, 0]) <= 500.0 * y / 2500.0 + 1e-9)
     with pytest.raises(ValueError, match="low_start_fraction"):
         LandingConfig.from_kwargs(initial={"low_start_fraction": 1.5})
+
+
+def test_extended_observation_holds_coarse_and_fine_position_and_velocity():
+    env = RocketLandingEnv()
+    obs, info = env.reset(options={"initial_state": {"position": [4.0, 30.0, -600.0],
+                                                     "velocity": [0.5, -3.0, 1.0]}})
+    assert obs.shape == (24,)
+    r, v = np.array([4.0, 30.0, -600.0]), np.array([0.5, -3.0, 1.0])
+    np.testing.assert_allclose(obs[0:3], r / [500, 2500, 500], rtol=1e-6)
+    np.testing.assert_allclose(obs[3:6], v / [50, 250, 50], rtol=1e-6)
+    np.testing.assert_allclose(obs[18:21], np.clip(r / [20, 50, 20], -10, 10), rtol=1e-6)
+    np.testing.assert_allclose(obs[21:24], v / [2, 5, 2], rtol=1e-6)

@@ -32,9 +32,11 @@ class RocketLandingEnv(gym.Env):
     -z (yaw psi decreases) when upright.
 
     ## Observation Space
-    ``observation="extended"`` (default), ``Box(-10, 10, (18,))``: position / (500, 2500,
+    ``observation="extended"`` (default), ``Box(-10, 10, (24,))``: position / (500, 2500,
     500) m, velocity / (50, 250, 50) m/s, the tail direction (body x axis in launch axes, 3),
-    sin and cos of roll, body rates / 0.5 rad/s, propellant fraction left, previous action.
+    sin and cos of roll, body rates / 0.5 rad/s, propellant fraction left, previous action,
+    and position / (20, 50, 20) m and velocity / (2, 5, 2) m/s again (fine scales for the
+    last seconds; they saturate at +-10 far out). Everything is clipped to +-10.
     ``observation="paper"``, ``Box(-1, 1, (14,))``: paper 2.3.2's ``[r/|r|, v/|v|,
     sin theta_v, sin(phi+90), sin psi, sin gamma, cos gamma, a_prev]``: unit vectors only, no
     altitude, speed, rates or mass (SPEC section 7).

@@ -15,12 +15,16 @@ from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.frames import quat_to_euler, quat_to_matrix
 
 ACTION_DIM = 3
-EXTENDED_OBS_DIM = 18
+EXTENDED_OBS_DIM = 24
 PAPER_OBS_DIM = 14
 # scales of the extended observation (see observe_extended)
 POSITION_SCALE = np.array([500.0, 2500.0, 500.0])
 VELOCITY_SCALE = np.array([50.0, 250.0, 50.0])
 RATE_SCALE = 0.5  # rad/s
+# fine-scale copies for the last seconds, where the coarse ones above vary by ~1e-2: a 10 m
+# zone is 0.02 of POSITION_SCALE, C1's 1 m/s 0.02 of VELOCITY_SCALE (clipped at OBS_BOUND)
+FINE_POSITION_SCALE = np.array([20.0, 50.0, 20.0])  # m
+FINE_VELOCITY_SCALE = np.array([2.0, 5.0, 2.0])  # m/s
 OBS_BOUND = 10.0
 LOW_START_DECELERATION = 9.0  # m/s^2, profile of InitialStateRanges' low starts
 STATE_KEYS = ("position", "velocity", "euler_deg", "angular_velocity", "mass")
@@ -117,7 +121,8 @@ class LandingTask:
 
     def observe_extended(self, states, prev_actions, euler):
         """Scaled position and velocity, tail direction (body x in launch axes), roll as
-        (sin, cos), scaled body rates, propellant fraction left, previous action."""
+        (sin, cos), scaled body rates, propellant fraction left, previous action, then the
+        position and velocity again on the fine scales (saturating at +-10 far out)."""
         rot = quat_to_matrix(states[:, 6:10])
         roll = euler[:, 2]
         return np.concatenate([
@@ -129,6 +134,8 @@ class LandingTask:
             states[:, 10:13] / RATE_SCALE,
             ((states[:, 13] - self.config.vehicle.dry_mass) / self._propellant)[:, None],
             prev_actions,
+            states[:, 0:3] / FINE_POSITION_SCALE,
+            states[:, 3:6] / FINE_VELOCITY_SCALE,
         ], axis=1)
 
     def observe_paper(self, states, prev_actions, euler):
