@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     precision = getattr(trainer.agent, "target_dtype", None)
     print(f"rocketland train: {cfg.agent.algo} on {cfg.run.env_id}, seed {cfg.run.seed}, "
           f"{cfg.run.total_steps} steps, device {trainer.device}, {trainer.num_threads} torch "
-          f"threads" + (f", SD3 targets in {str(precision).replace('torch.', '')}"
+          f"threads" + (f", {cfg.agent.algo.upper()} targets in {str(precision).replace('torch.', '')}"
                         if precision is not None else "") + f" -> {args.run_dir}",
           file=sys.stderr)
     try:
