@@ -407,8 +407,8 @@ def test_tracking_term_is_the_velocity_error_and_terminal_grades_the_final_state
             assert info["reward_terms"]["terminal"] == 0.0
     assert info["end_reason"] == "landed_too_fast"
     expected = -c_v * np.linalg.norm(v + np.array([0.0, v_td, 0.0])) - c_r * np.hypot(r[0], r[2])
-    assert info["reward_terms"]["terminal"] == pytest.approx(expected, rel=1e-9)
     assert expected < -20.0  # a crash at > 25 m/s is graded, not flat
+    assert info["reward_terms"]["terminal"] == pytest.approx(expected, rel=1e-9)
 
 
 def test_attitude_target_tilts_toward_the_field_within_its_limit():
@@ -461,3 +461,22 @@ def test_extended_observation_holds_coarse_and_fine_position_and_velocity():
     np.testing.assert_allclose(obs[3:6], v / [50, 250, 50], rtol=1e-6)
     np.testing.assert_allclose(obs[18:21], np.clip(r / [20, 50, 20], -10, 10), rtol=1e-6)
     np.testing.assert_allclose(obs[21:24], v / [2, 5, 2], rtol=1e-6)
+
+
+def test_touchdown_bonus_is_a_gaussian_grade_of_the_touchdown_and_only_there():
+    lam, sv, sr = 150.0, 2.0, 10.0
+    env = RocketLandingEnv(**FLAT_VACUUM, reward={"touchdown_bonus": lam, "touchdown_bonus_speed_scale": sv,
+                                                  "touchdown_bonus_miss_scale": sr})
+    env.reset(options={"initial_state": {"position": [3.0, 6.0, -4.0], "velocity": [0.3, -3.0, 0.2],
+                                         "mass": 27_500.0}})  # minimum thrust nearly hovers
+    terminated = False
+    while not terminated:
+        _, _, terminated, _, info = env.step(np.array([-1.0, 0.0, 0.0]))
+        if not terminated:
+            assert info["reward_terms"]["terminal"] == 0.0
+    s = info["state"]
+    r, v = np.asarray(s["position"]), np.asarray(s["velocity"])
+    assert info["end_reason"].startswith("landed")
+    grade = np.exp(-0.5 * (np.linalg.norm(v + [0.0, 1.0, 0.0]) / sv) ** 2 - 0.5 * (np.hypot(r[0], r[2]) / sr) ** 2)
+    assert info["reward_terms"]["terminal"] == pytest.approx(lam * grade, rel=1e-9)
+    assert 0.05 < grade < 1.0

@@ -175,6 +175,9 @@ class RewardParams:
     per step and an early crash cannot undercut a landing. ``terminal_velocity`` and
     ``terminal_position`` grade the state an episode ends in (touchdown or failure), which the
     paper's flat ``lambda_fail`` does not: ``-c_v |v_T - (0, -v_td, 0)| - c_r |(x_T, z_T)|``.
+    ``touchdown_bonus`` pays ``lambda_td exp(-|v_T - (0, -v_td, 0)|^2 / 2 sigma_v^2 -
+    |(x_T, z_T)|^2 / 2 sigma_r^2)`` at every touchdown: partial credit for a near miss of C1,
+    where the binary ``lambda_success`` gives none until the first success is found.
     ``attitude_tilt`` and ``attitude_rate`` add ``R_attitude = -k_tilt theta - k_rate |omega|``
     (tilt of the body axis from the vertical in rad, body rates in rad/s), as in Gaudet et
     al.'s 6-DOF landing reward: they keep a learner from buying horizontal acceleration with
@@ -206,6 +209,9 @@ class RewardParams:
     tracking_horizontal_ratio: float = 0.5  # c: horizontal time constant = c * vertical time to go
     tracking_horizontal_min_time: float = 3.0  # s, floor of that time constant near the ground
     tracking_horizontal_cap: float = 0.25  # |v_h| <= cap |v_y| of the field: never flatter than ~14 deg
+    touchdown_bonus: float = 0.0  # lambda_td: graded bonus at any touchdown (see below)
+    touchdown_bonus_speed_scale: float = 2.0  # m/s, sigma_v of that bonus (C1's vertical limit)
+    touchdown_bonus_miss_scale: float = 10.0  # m, sigma_r of that bonus (C1's zone half-width)
     attitude_tilt: float = 0.0  # per rad of tilt from upright per step, paid as a penalty
     attitude_rate: float = 0.0  # per rad/s of body rate |omega| per step, paid as a penalty
     attitude_target_time: float = 0.0  # s, tau_a > 0: tilt is measured from the field's thrust
@@ -224,6 +230,8 @@ class RewardParams:
                               "tracking_horizontal_min_time": (0.01, 1e3),
                               "tracking_horizontal_cap": (0.0, 1e6),
                               "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),
+                              "touchdown_bonus": (0.0, 1e6), "touchdown_bonus_speed_scale": (1e-3, 1e3),
+                              "touchdown_bonus_miss_scale": (1e-3, 1e4),
                               "attitude_target_time": (0.0, 1e3),
                               "attitude_target_max_tilt_deg": (0.0, 89.0),
                               "terminal_velocity": (0.0, 1e3), "terminal_position": (0.0, 1e3),

@@ -203,6 +203,7 @@ class LandingTask:
                                   terminated & ~success)
         terms["shaping"] = self.shaping_term(states, nxt)
         terms["tracking"], terms["terminal"] = self.tracking_terms(nxt, terminated)
+        terms["terminal"] = terms["terminal"] + self.touchdown_bonus(nxt, touchdown)
         terms["attitude"] = self.attitude_term(nxt)
         reward = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
@@ -316,6 +317,18 @@ class LandingTask:
         else:
             theta = np.arccos(np.clip(nose[:, 1], -1.0, 1.0))
         return -rw.attitude_tilt * theta - rw.attitude_rate * np.linalg.norm(states[:, 10:13], axis=1)
+
+    def touchdown_bonus(self, states: np.ndarray, touchdown: np.ndarray) -> np.ndarray:
+        """``lambda_td exp(-|dv|^2/2 sigma_v^2 - miss^2/2 sigma_r^2)`` where ``touchdown``."""
+        rw = self.config.reward
+        if rw.touchdown_bonus == 0.0 or not np.any(touchdown):
+            return np.zeros(states.shape[0])
+        dv = states[:, 3:6].copy()
+        dv[:, 1] += rw.tracking_touchdown_speed
+        miss = np.hypot(states[:, 0], states[:, 2])
+        grade = np.exp(-0.5 * (np.linalg.norm(dv, axis=1) / rw.touchdown_bonus_speed_scale) ** 2
+                       - 0.5 * (miss / rw.touchdown_bonus_miss_scale) ** 2)
+        return np.where(touchdown, rw.touchdown_bonus * grade, 0.0)
 
     def attitude_target(self, states: np.ndarray) -> np.ndarray:
         """Unit thrust direction ``(v_track - v)/tau_a + g y_hat``, at most
