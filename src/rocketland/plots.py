@@ -166,8 +166,8 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
             x, y = x[keep], y[keep]
             if len(y) == 0:
                 continue
-            kernel = np.ones(min(window, len(y))) / min(window, len(y))
-            curves.append((x, np.convolve(y, kernel, mode="same")))
+            w = min(window, len(y))  # trailing mean over whole windows: no zero-padded ends
+            curves.append((x[w - 1:], np.convolve(y, np.ones(w) / w, mode="valid")))
         if not curves:
             continue
         grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 300)
