@@ -202,9 +202,13 @@ class LandingTask:
         terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
                                   terminated & ~success)
         terms["shaping"] = self.shaping_term(states, nxt)
-        terms["tracking"], terms["terminal"] = self.tracking_terms(nxt, terminated)
-        terms["terminal"] = terms["terminal"] + self.touchdown_bonus(nxt, touchdown)
-        terms["attitude"] = self.attitude_term(nxt)
+        rw = cfg.reward
+        needs_field = rw.tracking > 0.0 or (rw.attitude_target_time > 0.0
+                                            and (rw.attitude_tilt > 0.0 or rw.attitude_rate > 0.0))
+        v_track = self.tracking_velocity(nxt) if needs_field else None
+        terms["tracking"] = self.tracking_term(nxt, v_track)
+        terms["terminal"] = self.terminal_term(nxt, terminated, touchdown)
+        terms["attitude"] = self.attitude_term(nxt, v_track)
         reward = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
                    "burn_fraction": burn_fraction, "euler": euler}
@@ -304,37 +308,57 @@ class LandingTask:
         v[:, 1] = -descent
         return v
 
-    def attitude_term(self, states: np.ndarray) -> np.ndarray:
+    def tracking_term(self, states: np.ndarray, v_track: np.ndarray | None) -> np.ndarray:
+        """``-k_t |v - v_track(r)|``; zeros when ``tracking`` is 0 (the paper's reward)."""
+        rw = self.config.reward
+        if rw.tracking == 0.0:
+            return np.zeros(states.shape[0])
+        return -rw.tracking * np.linalg.norm(states[:, 3:6] - v_track, axis=1)
+
+    def terminal_term(self, states: np.ndarray, terminated: np.ndarray,
+                      touchdown: np.ndarray) -> np.ndarray:
+        """Where an episode ends: ``-c_v |dv| - c_r miss``, plus at a touchdown
+        ``lambda_td exp(-|dv|^2/2 sigma_v^2 - miss^2/2 sigma_r^2)``, with
+        ``dv = v_T - (0, -v_td, 0)`` and ``miss = |(x_T, z_T)|``; zeros when all are off."""
+        rw = self.config.reward
+        out = np.zeros(states.shape[0])
+        graded = rw.terminal_velocity > 0.0 or rw.terminal_position > 0.0
+        if not ((graded and np.any(terminated)) or (rw.touchdown_bonus > 0.0 and np.any(touchdown))):
+            return out
+        dv = states[:, 3:6].copy()
+        dv[:, 1] += rw.tracking_touchdown_speed
+        speed_error = np.linalg.norm(dv, axis=1)
+        miss = np.hypot(states[:, 0], states[:, 2])
+        if graded:
+            out -= np.where(terminated, rw.terminal_velocity * speed_error + rw.terminal_position * miss, 0.0)
+        if rw.touchdown_bonus > 0.0:
+            grade = np.exp(-0.5 * (speed_error / rw.touchdown_bonus_speed_scale) ** 2
+                           - 0.5 * (miss / rw.touchdown_bonus_miss_scale) ** 2)
+            out += np.where(touchdown, rw.touchdown_bonus * grade, 0.0)
+        return out
+
+    def attitude_term(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
         """``-k_tilt theta - k_rate |omega|``; ``theta`` is the angle of the body axis from the
-        vertical (0 when upright)."""
+        vertical (0 when upright), or from :meth:`attitude_target` when ``attitude_target_time``
+        is set (``v_track``: the field at ``states``, computed if not given)."""
         rw = self.config.reward
         if rw.attitude_tilt == 0.0 and rw.attitude_rate == 0.0:
             return np.zeros(states.shape[0])
         nose = -quat_to_matrix(states[:, 6:10])[:, :, 0]  # body x points to the tail
         if rw.attitude_target_time > 0.0:
-            target = self.attitude_target(states)
+            target = self.attitude_target(states, v_track)
             theta = np.arccos(np.clip(np.sum(nose * target, axis=1), -1.0, 1.0))
         else:
             theta = np.arccos(np.clip(nose[:, 1], -1.0, 1.0))
         return -rw.attitude_tilt * theta - rw.attitude_rate * np.linalg.norm(states[:, 10:13], axis=1)
 
-    def touchdown_bonus(self, states: np.ndarray, touchdown: np.ndarray) -> np.ndarray:
-        """``lambda_td exp(-|dv|^2/2 sigma_v^2 - miss^2/2 sigma_r^2)`` where ``touchdown``."""
-        rw = self.config.reward
-        if rw.touchdown_bonus == 0.0 or not np.any(touchdown):
-            return np.zeros(states.shape[0])
-        dv = states[:, 3:6].copy()
-        dv[:, 1] += rw.tracking_touchdown_speed
-        miss = np.hypot(states[:, 0], states[:, 2])
-        grade = np.exp(-0.5 * (np.linalg.norm(dv, axis=1) / rw.touchdown_bonus_speed_scale) ** 2
-                       - 0.5 * (miss / rw.touchdown_bonus_miss_scale) ** 2)
-        return np.where(touchdown, rw.touchdown_bonus * grade, 0.0)
-
-    def attitude_target(self, states: np.ndarray) -> np.ndarray:
+    def attitude_target(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
         """Unit thrust direction ``(v_track - v)/tau_a + g y_hat``, at most
         ``attitude_target_max_tilt_deg`` from the vertical (launch frame)."""
         rw = self.config.reward
-        d = (self.tracking_velocity(states) - states[:, 3:6]) / rw.attitude_target_time
+        if v_track is None:
+            v_track = self.tracking_velocity(states)
+        d = (v_track - states[:, 3:6]) / rw.attitude_target_time
         d[:, 1] = np.maximum(d[:, 1] + STANDARD_GRAVITY, 1e-3)  # thrust never points down
         horizontal = np.hypot(d[:, 0], d[:, 2])
         limit = np.tan(np.radians(rw.attitude_target_max_tilt_deg)) * d[:, 1]
@@ -342,22 +366,6 @@ class LandingTask:
         d[:, 0] *= scale
         d[:, 2] *= scale
         return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-    def tracking_terms(self, states: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(R_tracking, R_terminal)``; zeros where their constants are 0 (the paper's reward)."""
-        rw = self.config.reward
-        n = states.shape[0]
-        tracking = np.zeros(n)
-        if rw.tracking > 0.0:
-            tracking = -rw.tracking * np.linalg.norm(states[:, 3:6] - self.tracking_velocity(states), axis=1)
-        terminal = np.zeros(n)
-        if (rw.terminal_velocity > 0.0 or rw.terminal_position > 0.0) and np.any(terminated):
-            velocity_error = states[:, 3:6].copy()
-            velocity_error[:, 1] += rw.tracking_touchdown_speed
-            miss = np.hypot(states[:, 0], states[:, 2])
-            graded = rw.terminal_velocity * np.linalg.norm(velocity_error, axis=1) + rw.terminal_position * miss
-            terminal = np.where(terminated, -graded, 0.0)
-        return tracking, terminal
 
     # -- reporting ------------------------------------------------------------------------------------
     @staticmethod
