@@ -411,6 +411,27 @@ def test_tracking_term_is_the_velocity_error_and_terminal_grades_the_final_state
     assert info["reward_terms"]["terminal"] == pytest.approx(expected, rel=1e-9)
 
 
+def test_tracking_reward_is_a_bounded_income_relative_to_the_field_speed():
+    """k_r exp(-|v - v_track| / (s0 + c |v_track|)), checked against the field built
+    independently; on the field it pays k_r, a hover pays almost nothing, and the same 5 m/s
+    error costs more near the pad (slow field) than high up (fast field)."""
+    k_r, s0, c, a, v_td = 1.0, 2.0, 0.1, 9.0, 1.0
+    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking_reward": k_r, "tracking_reward_speed_floor": s0,
+                                                         "tracking_reward_relative": c}))
+    states = np.zeros((4, 14))
+    states[:, 1] = [2000.0, 2000.0, 10.0, 10.0]
+    v_high = -np.sqrt(v_td**2 + 2 * a * 2000.0)
+    v_low = -np.sqrt(v_td**2 + 2 * a * 10.0)
+    states[:, 4] = [v_high, v_high + 5.0, v_low + 5.0, 0.0]  # on, 5 off high, 5 off low, hover
+    income = task.tracking_term(states, task.tracking_velocity(states))
+    expected = k_r * np.exp(-np.array([0.0, 5.0, 5.0, -v_low]) / (s0 + c * np.array([-v_high, -v_high,
+                                                                                        -v_low, -v_low])))
+    np.testing.assert_allclose(income, expected, rtol=1e-12)
+    assert income[0] == pytest.approx(k_r) and income[1] > 0.75 and income[2] < 0.25 and income[3] < 0.05
+    with pytest.raises(ValueError, match="tracking_reward_speed_floor"):
+        LandingConfig.from_kwargs(reward={"tracking_reward_speed_floor": 0.0})
+
+
 def test_attitude_target_tilts_toward_the_field_within_its_limit():
     """On the field the target is the vertical; off it, the target leans towards the velocity
     correction, never more than the set limit (independent construction from the field)."""

@@ -175,6 +175,14 @@ class RewardParams:
     per step and an early crash cannot undercut a landing. ``terminal_velocity`` and
     ``terminal_position`` grade the state an episode ends in (touchdown or failure), which the
     paper's flat ``lambda_fail`` does not: ``-c_v |v_T - (0, -v_td, 0)| - c_r |(x_T, z_T)|``.
+    ``tracking_reward > 0`` pays instead (or as well) a bounded income
+    ``R = k_r exp(-|v - v_track| / (s0 + c |v_track|))`` per step: with penalties only, every
+    step costs, so ending an episode early (a crash at 15 m/s instead of braking through the
+    last seconds) is what a learner finds first; an income in [0, k_r] makes every step flown
+    on the field worth having, and the relative scale makes the last seconds, where the field
+    asks for a few m/s and C1 is decided, as sharp as the first ones. The field always
+    descends (at least ``v_td``), so the income cannot be farmed by hovering: a hover at
+    height y is ``sqrt(v_td^2 + 2 a y)`` off the field.
     ``touchdown_bonus`` pays ``lambda_td exp(-|v_T - (0, -v_td, 0)|^2 / 2 sigma_v^2 -
     |(x_T, z_T)|^2 / 2 sigma_r^2)`` at every touchdown: partial credit for a near miss of C1,
     where the binary ``lambda_success`` gives none until the first success is found.
@@ -209,6 +217,9 @@ class RewardParams:
     tracking_horizontal_ratio: float = 0.5  # c: horizontal time constant = c * vertical time to go
     tracking_horizontal_min_time: float = 3.0  # s, floor of that time constant near the ground
     tracking_horizontal_cap: float = 0.25  # |v_h| <= cap |v_y| of the field: never flatter than ~14 deg
+    tracking_reward: float = 0.0  # k_r, per step: bounded income k_r exp(-|v - v_track| / s(v_track))
+    tracking_reward_speed_floor: float = 2.0  # m/s, s0 of s = s0 + c |v_track| (C1's vertical limit)
+    tracking_reward_relative: float = 0.1  # c: far out a 10 % error is one scale, near the pad 2 m/s
     touchdown_bonus: float = 0.0  # lambda_td: graded bonus at any touchdown (see below)
     touchdown_bonus_speed_scale: float = 2.0  # m/s, sigma_v of that bonus (C1's vertical limit)
     touchdown_bonus_miss_scale: float = 10.0  # m, sigma_r of that bonus (C1's zone half-width)
@@ -229,6 +240,8 @@ class RewardParams:
                               "tracking_horizontal_ratio": (0.01, 100.0),
                               "tracking_horizontal_min_time": (0.01, 1e3),
                               "tracking_horizontal_cap": (0.0, 1e6),
+                              "tracking_reward": (0.0, 1e3), "tracking_reward_speed_floor": (1e-3, 1e3),
+                              "tracking_reward_relative": (0.0, 10.0),
                               "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),
                               "touchdown_bonus": (0.0, 1e6), "touchdown_bonus_speed_scale": (1e-3, 1e3),
                               "touchdown_bonus_miss_scale": (1e-3, 1e4),

@@ -203,7 +203,7 @@ class LandingTask:
                                   terminated & ~success)
         terms["shaping"] = self.shaping_term(states, nxt)
         rw = cfg.reward
-        needs_field = rw.tracking > 0.0 or (rw.attitude_target_time > 0.0
+        needs_field = rw.tracking > 0.0 or rw.tracking_reward > 0.0 or (rw.attitude_target_time > 0.0
                                             and (rw.attitude_tilt > 0.0 or rw.attitude_rate > 0.0))
         v_track = self.tracking_velocity(nxt) if needs_field else None
         terms["tracking"] = self.tracking_term(nxt, v_track)
@@ -309,11 +309,17 @@ class LandingTask:
         return v
 
     def tracking_term(self, states: np.ndarray, v_track: np.ndarray | None) -> np.ndarray:
-        """``-k_t |v - v_track(r)|``; zeros when ``tracking`` is 0 (the paper's reward)."""
+        """``-k_t |v - v_track| + k_r exp(-|v - v_track| / (s0 + c |v_track|))``; zeros when
+        ``tracking`` and ``tracking_reward`` are 0 (the paper's reward)."""
         rw = self.config.reward
-        if rw.tracking == 0.0:
+        if rw.tracking == 0.0 and rw.tracking_reward == 0.0:
             return np.zeros(states.shape[0])
-        return -rw.tracking * np.linalg.norm(states[:, 3:6] - v_track, axis=1)
+        error = np.linalg.norm(states[:, 3:6] - v_track, axis=1)
+        out = -rw.tracking * error
+        if rw.tracking_reward > 0.0:
+            scale = rw.tracking_reward_speed_floor + rw.tracking_reward_relative * np.linalg.norm(v_track, axis=1)
+            out += rw.tracking_reward * np.exp(-error / scale)
+        return out
 
     def terminal_term(self, states: np.ndarray, terminated: np.ndarray,
                       touchdown: np.ndarray) -> np.ndarray:
