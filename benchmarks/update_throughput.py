@@ -10,8 +10,8 @@ All contenders sample the same kind of batch (random transitions of the benchmar
 dimensions: the rocket env if importable, else Pendulum-v1). Timings are interleaved in rounds
 and the median round is reported, because this machine's cores are shared. The script also
 checks that our SD3 target equals the authors' formulation in fp32 and prints the relative
-error of our bf16 targets, and how far one bf16-training TD3 update (agent.train_precision =
-"bf16") lands from the fp32 one. Runs in well under two minutes::
+error of our bf16 targets, and how far one bf16-training TD3 update (the default
+agent.train_precision = "auto" on an AMX CPU) lands from the fp32 one. Runs in well under two minutes::
 
     python benchmarks/update_throughput.py [--threads N] [--rounds R]
 """
@@ -193,12 +193,14 @@ def main() -> None:
     sd3_fp32 = make_agent(obs_dim, act_dim, AgentConfig(
         algo="sd3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH), target_precision="fp32"),
         seed=0)
-    td3_cfg = AgentConfig(algo="td3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH))
+    td3_default = make_agent(obs_dim, act_dim, AgentConfig(algo="td3", batch_size=BATCH,
+                                                           hidden_sizes=(WIDTH, WIDTH)), seed=0)
+    default_precision = str(td3_default.train_dtype)[6:]  # 'auto': bf16 on AMX/CUDA
+    td3_cfg = AgentConfig(algo="td3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH),
+                          train_precision="fp32")
     td3 = make_agent(obs_dim, act_dim, td3_cfg, seed=0)
     td3_bf16 = make_agent(obs_dim, act_dim, dataclasses.replace(td3_cfg, target_precision="bf16"),
                           seed=0)
-    td3_bf16_train = make_agent(obs_dim, act_dim, dataclasses.replace(
-        td3_cfg, train_precision="bf16"), seed=0)
     td3_autograd = make_agent(obs_dim, act_dim, dataclasses.replace(
         td3_cfg, target_precision="fp32", fused_update=False), seed=0)
     authors = AuthorsSD3(obs_dim, act_dim, cfg)
@@ -261,9 +263,10 @@ def main() -> None:
         "SD3 ours (default: bf16 targets)": (lambda: sd3.update(buf.sample(BATCH, rng)), 20),
         "SD3 ours, fp32 targets": (lambda: sd3_fp32.update(buf.sample(BATCH, rng)), 10),
         "TD3 (b) Stable-Baselines3": (lambda: sb3.train(gradient_steps=1, batch_size=BATCH), 60),
-        "TD3 ours (default: fused, fp32 targets)": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
-        "TD3 ours, fused, bf16 targets": (lambda: td3_bf16.update(buf.sample(BATCH, rng)), 60),
-        "TD3 ours, bf16 training": (lambda: td3_bf16_train.update(buf.sample(BATCH, rng)), 60),
+        f"TD3 ours (default: {default_precision} training)": (
+            lambda: td3_default.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours, fused, fp32 training": (lambda: td3.update(buf.sample(BATCH, rng)), 60),
+        "TD3 ours, fused, fp32, bf16 targets": (lambda: td3_bf16.update(buf.sample(BATCH, rng)), 60),
         "TD3 ours, autograd, fp32 targets": (
             lambda: td3_autograd.update(buf.sample(BATCH, rng)), 60),
     }
@@ -296,17 +299,16 @@ def main() -> None:
         cpu_ratio = cpu_ms[refs[name[:3]]] / cpu_ms[name]
         print(f"{name:42s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x "
               f"{cpu_ms[name]:8.2f} {cpu_ratio:11.2f}x")
-    sd3, td3_name = "SD3 ours (default: bf16 targets)", "TD3 ours (default: fused, fp32 targets)"
+    sd3, td3_name = "SD3 ours (default: bf16 targets)", f"TD3 ours (default: {default_precision} training)"
     print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms[sd3]:.2f}x (target >= 4x); TD3 ours vs "
           f"(b): {ms[refs['TD3']] / ms[td3_name]:.2f}x (target >= 2x) [CPU time: "
           f"{cpu_ms[refs['SD3']] / cpu_ms[sd3]:.2f}x, {cpu_ms[refs['TD3']] / cpu_ms[td3_name]:.2f}x]; "
           f"{rounds} rounds in {time.perf_counter() - start:.0f} s, "
           f"load {os.getloadavg()[0]:.2f}")
-    bf16_name = "TD3 ours, bf16 training"
-    print(f"TD3 bf16 training vs (b): {ms[refs['TD3']] / ms[bf16_name]:.2f}x; vs our fp32 "
-          f"training: {ms[td3_name] / ms[bf16_name]:.2f}x [CPU time: "
-          f"{cpu_ms[refs['TD3']] / cpu_ms[bf16_name]:.2f}x, "
-          f"{cpu_ms[td3_name] / cpu_ms[bf16_name]:.2f}x]")
+    fp32_name = "TD3 ours, fused, fp32 training"
+    print(f"TD3 fp32 training (SB3's arithmetic) vs (b): {ms[refs['TD3']] / ms[fp32_name]:.2f}x "
+          f"[CPU time: {cpu_ms[refs['TD3']] / cpu_ms[fp32_name]:.2f}x]")
+
 
 if __name__ == "__main__":
     main()

@@ -27,7 +27,7 @@ def _batches(n, size=48, seed=0):
 
 def _config(algo, **extra):
     cfg = AgentConfig(algo=algo, hidden_sizes=(32, 24, 16), actor_lr=1e-3, critic_lr=1e-3,
-                      target_precision="fp32")
+                      target_precision="fp32", train_precision="fp32")
     return dataclasses.replace(cfg, **extra)
 
 

@@ -85,14 +85,16 @@ class AgentConfig:
     target_precision: str = _f(
         "auto", "no-grad target networks: 'auto' = bf16 for SD3's K-sample softmax target "
         "where the CPU has AMX-bf16 or on CUDA, else fp32, and fp32 for TD3/DDPG's bootstrap "
-        "target (bf16 did not pay there) unless agent.train_precision = 'bf16'; "
+        "target (bf16 did not pay there) unless the gradient steps run in bf16; "
         "'bf16'/'fp32' force either for all algorithms",
         choices=("auto", "bf16", "fp32"))
     train_precision: str = _f(
-        "fp32", "DDPG/TD3 gradient steps (critic and actor forward/backward): 'bf16' = bf16 "
-        "matmuls with fp32 accumulation, fp32 master weights, loss and Adam (AMX/CUDA); "
-        "'fp32' keeps them SB3's arithmetic. SD3 supports only 'fp32'",
-        choices=("fp32", "bf16"))
+        "auto", "DDPG/TD3 gradient steps (critic and actor forward/backward): 'bf16' = bf16 "
+        "matmuls with fp32 accumulation, fp32 master weights, loss and Adam; 'auto' = bf16 "
+        "where the CPU has AMX-bf16 or on CUDA, else fp32 (in fp32 the update's matmuls "
+        "alone leave too little room to beat SB3 by 2x, docs/agents.md Speed); 'fp32' keeps "
+        "SB3's arithmetic. SD3 trains in fp32 ('auto' and 'fp32' are accepted)",
+        choices=("auto", "fp32", "bf16"))
     fused_update: bool = _f(
         True, "DDPG/TD3: hand-written forward/backward (no autograd) on the critics stacked "
         "into batched matmuls, flat parameters, one fused Adam and one Polyak op per network "

@@ -193,12 +193,12 @@ class TD3Agent(OffPolicyAgent):
         self.critic_params = [p for c in self.critics for p in c.parameters()]
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr, self.device)
         self.critic_opt = _adam(self.critic_params, config.critic_lr, self.device)
-        # 'bf16': the gradient steps' matmuls in bf16 (fp32 master weights, loss and Adam)
-        self.train_dtype = (torch.bfloat16 if config.train_precision == "bf16"
-                            else torch.float32)
-        # 'auto' gives TD3/DDPG's target the training precision: fp32 by default (at batch
-        # 256 a bf16 target alone measured no reliable gain, it is a fifth of the update),
-        # bf16 with bf16 training; 'bf16'/'fp32' ask for either explicitly
+        # bf16 ('bf16', or 'auto' on AMX/CUDA): the gradient steps' matmuls in bf16 (fp32
+        # master weights, loss and Adam)
+        self.train_dtype = resolve_target_dtype(config.train_precision, self.device)
+        # 'auto' gives TD3/DDPG's target the training precision (at batch 256 a bf16 target
+        # alone measured no reliable gain with fp32 training: it is a fifth of the update);
+        # 'bf16'/'fp32' ask for either explicitly
         self.target_dtype = (self.train_dtype if config.target_precision == "auto"
                              else resolve_target_dtype(config.target_precision, self.device))
         self.fused = config.fused_update and _fused_update_available()
@@ -346,9 +346,9 @@ class SD3Agent(OffPolicyAgent):
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
                  device: str | torch.device = "cpu", seed: int = 0):
         super().__init__(obs_dim, act_dim, config, device, seed)
-        if config.train_precision != "fp32":
+        if config.train_precision == "bf16":
             raise ValueError("agent.train_precision = 'bf16' is for ddpg/td3 only; "
-                             "SD3 trains in fp32")
+                             "SD3 trains in fp32 (use 'auto' or 'fp32')")
         if config.importance_sampling and config.target_noise <= 0:
             raise ValueError("agent.importance_sampling needs agent.target_noise > 0")
         self.actors = [self._make_actor() for _ in range(2)]
