@@ -28,7 +28,7 @@ from rocketland.agents.networks import (
     FlatParams,
     StackedCritics,
     min_critic_on_samples,
-    resolve_target_dtype,
+    resolve_precision,
 )
 from rocketland.agents.softmax import gaussian_log_density, softmax_operator
 
@@ -195,12 +195,12 @@ class TD3Agent(OffPolicyAgent):
         self.critic_opt = _adam(self.critic_params, config.critic_lr, self.device)
         # bf16 ('bf16', or 'auto' on AMX/CUDA): the gradient steps' matmuls in bf16 (fp32
         # master weights, loss and Adam)
-        self.train_dtype = resolve_target_dtype(config.train_precision, self.device)
+        self.train_dtype = resolve_precision(config.train_precision, self.device)
         # 'auto' gives TD3/DDPG's target the training precision (at batch 256 a bf16 target
         # alone measured no reliable gain with fp32 training: it is a fifth of the update);
         # 'bf16'/'fp32' ask for either explicitly
         self.target_dtype = (self.train_dtype if config.target_precision == "auto"
-                             else resolve_target_dtype(config.target_precision, self.device))
+                             else resolve_precision(config.target_precision, self.device))
         self.fused = config.fused_update and _fused_update_available()
         if self.fused:
             self._setup_fused()
@@ -362,7 +362,7 @@ class SD3Agent(OffPolicyAgent):
                                config.actor_lr, self.device)
         self.critic_opt = _adam([p for c in self.critics for p in c.parameters()],
                                 config.critic_lr, self.device)
-        self.target_dtype = resolve_target_dtype(config.target_precision, self.device)
+        self.target_dtype = resolve_precision(config.target_precision, self.device)
 
     @torch.no_grad()
     def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:

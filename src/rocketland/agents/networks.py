@@ -74,8 +74,9 @@ def cpu_has_amx_bf16() -> bool:
     return torch.backends.cpu.get_cpu_capability() == "AMX"  # non-Linux fallback
 
 
-def resolve_target_dtype(precision: str, device: torch.device) -> torch.dtype:
-    """'auto' -> bf16 on CUDA or an AMX CPU, else fp32; 'bf16'/'fp32' as asked."""
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
+    """A ``target_precision``/``train_precision`` setting as a dtype: 'auto' -> bf16 on CUDA
+    or an AMX CPU, else fp32; 'bf16'/'fp32' as asked."""
     if precision == "fp32":
         return torch.float32
     if precision == "bf16":

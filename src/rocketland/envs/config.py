@@ -231,6 +231,14 @@ class RewardParams:
     terminal_velocity: float = 0.0  # per m/s of |v_T - (0, -v_td, 0)| when an episode ends
     terminal_position: float = 0.0  # per m of horizontal miss |(x_T, z_T)| when an episode ends
 
+    @property
+    def uses_tracking_field(self) -> bool:
+        """Whether any term on reads the field ``v_track`` (tracking, or attitude measured
+        against the field's thrust direction): the step then computes it once for all."""
+        attitude_on = self.attitude_tilt > 0.0 or self.attitude_rate > 0.0
+        return (self.tracking > 0.0 or self.tracking_reward > 0.0
+                or (attitude_on and self.attitude_target_time > 0.0))
+
     def __post_init__(self) -> None:
         owner = "RewardParams"
         require_fields(self, {"shaping": (0.0, 1e3), "shaping_time_constant": (0.1, 1e3),

@@ -202,10 +202,7 @@ class LandingTask:
         terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
                                   terminated & ~success)
         terms["shaping"] = self.shaping_term(states, nxt)
-        rw = cfg.reward
-        needs_field = rw.tracking > 0.0 or rw.tracking_reward > 0.0 or (rw.attitude_target_time > 0.0
-                                            and (rw.attitude_tilt > 0.0 or rw.attitude_rate > 0.0))
-        v_track = self.tracking_velocity(nxt) if needs_field else None
+        v_track = self.tracking_velocity(nxt) if cfg.reward.uses_tracking_field else None
         terms["tracking"] = self.tracking_term(nxt, v_track)
         terms["terminal"] = self.terminal_term(nxt, terminated, touchdown)
         terms["attitude"] = self.attitude_term(nxt, v_track)
@@ -308,12 +305,15 @@ class LandingTask:
         v[:, 1] = -descent
         return v
 
-    def tracking_term(self, states: np.ndarray, v_track: np.ndarray | None) -> np.ndarray:
+    def tracking_term(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
         """``-k_t |v - v_track| + k_r exp(-|v - v_track| / (s0 + c |v_track|))``; zeros when
-        ``tracking`` and ``tracking_reward`` are 0 (the paper's reward)."""
+        ``tracking`` and ``tracking_reward`` are 0 (the paper's reward). ``v_track``: the
+        field at ``states``, computed if not given."""
         rw = self.config.reward
         if rw.tracking == 0.0 and rw.tracking_reward == 0.0:
             return np.zeros(states.shape[0])
+        if v_track is None:
+            v_track = self.tracking_velocity(states)
         error = np.linalg.norm(states[:, 3:6] - v_track, axis=1)
         out = -rw.tracking * error
         if rw.tracking_reward > 0.0:
