@@ -432,6 +432,29 @@ def test_tracking_reward_is_a_bounded_income_relative_to_the_field_speed():
         LandingConfig.from_kwargs(reward={"tracking_reward_speed_floor": 0.0})
 
 
+def test_tracking_horizontal_weight_scales_only_the_sideways_error():
+    """e = sqrt(e_y^2 + w^2 |e_h|^2): a vertical error is unchanged by w, a sideways one counts
+    w times, in the penalty and in the income alike (independent construction from the field)."""
+    w, k_t = 3.0, 0.02
+    kwargs = {"tracking": k_t, "tracking_reward": 1.0}
+    iso = LandingTask(LandingConfig.from_kwargs(reward=kwargs))
+    weighted = LandingTask(LandingConfig.from_kwargs(reward={**kwargs, "tracking_horizontal_weight": w}))
+    states = np.zeros((3, 14))
+    states[:, 0:3] = [[120.0, 800.0, -40.0]] * 3
+    v_track = iso.tracking_velocity(states[:1])[0]
+    states[:, 3:6] = v_track
+    states[1, 4] += 4.0  # 4 m/s vertical error
+    states[2, 3] += 4.0 * 0.6  # 4 m/s sideways error
+    states[2, 5] += 4.0 * 0.8
+    scale = 2.0 + 0.1 * np.linalg.norm(v_track)
+    errors = np.array([0.0, 4.0, w * 4.0])
+    np.testing.assert_allclose(weighted.tracking_term(states), -k_t * errors + np.exp(-errors / scale), rtol=1e-12)
+    np.testing.assert_allclose(iso.tracking_term(states)[1], iso.tracking_term(states)[2], rtol=1e-12)
+    np.testing.assert_allclose(weighted.tracking_term(states)[:2], iso.tracking_term(states)[:2], rtol=1e-12)
+    with pytest.raises(ValueError, match="tracking_horizontal_weight"):
+        LandingConfig.from_kwargs(reward={"tracking_horizontal_weight": -1.0})
+
+
 def test_attitude_target_tilts_toward_the_field_within_its_limit():
     """On the field the target is the vertical; off it, the target leans towards the velocity
     correction, never more than the set limit (independent construction from the field)."""

@@ -182,7 +182,11 @@ class RewardParams:
     on the field worth having, and the relative scale makes the last seconds, where the field
     asks for a few m/s and C1 is decided, as sharp as the first ones. The field always
     descends (at least ``v_td``), so the income cannot be farmed by hovering: a hover at
-    height y is ``sqrt(v_td^2 + 2 a y)`` off the field.
+    height y is ``sqrt(v_td^2 + 2 a y)`` off the field. Both tracking terms measure the error
+    as ``sqrt(e_y^2 + w^2 |e_h|^2)`` with ``w = tracking_horizontal_weight``: the field's
+    speed is mostly vertical, so with ``w = 1`` a sideways lag that leaves the rocket tens of
+    metres off at the last hundred metres (where the field's cap no longer lets it close)
+    costs little while it can still be flown out.
     ``touchdown_bonus`` pays ``lambda_td exp(-|v_T - (0, -v_td, 0)|^2 / 2 sigma_v^2 -
     |(x_T, z_T)|^2 / 2 sigma_r^2)`` at every touchdown: partial credit for a near miss of C1,
     where the binary ``lambda_success`` gives none until the first success is found.
@@ -217,6 +221,9 @@ class RewardParams:
     tracking_horizontal_ratio: float = 0.5  # c: horizontal time constant = c * vertical time to go
     tracking_horizontal_min_time: float = 3.0  # s, floor of that time constant near the ground
     tracking_horizontal_cap: float = 0.25  # |v_h| <= cap |v_y| of the field: never flatter than ~14 deg
+    tracking_horizontal_weight: float = 1.0  # w: error |v - v_track| counts horizontal m/s w times
+    #   (sqrt(e_y^2 + w^2 |e_h|^2)); 1 = isotropic. The vertical field speed dominates |v_track|
+    #   high up, so an isotropic error lets a 10 m/s sideways lag cost little (docs/model.md 7)
     tracking_reward: float = 0.0  # k_r, per step: bounded income k_r exp(-|v - v_track| / s(v_track))
     tracking_reward_speed_floor: float = 2.0  # m/s, s0 of s = s0 + c |v_track| (C1's vertical limit)
     tracking_reward_relative: float = 0.1  # c: far out a 10 % error is one scale, near the pad 2 m/s
@@ -248,6 +255,7 @@ class RewardParams:
                               "tracking_horizontal_ratio": (0.01, 100.0),
                               "tracking_horizontal_min_time": (0.01, 1e3),
                               "tracking_horizontal_cap": (0.0, 1e6),
+                              "tracking_horizontal_weight": (0.0, 1e3),
                               "tracking_reward": (0.0, 1e3), "tracking_reward_speed_floor": (1e-3, 1e3),
                               "tracking_reward_relative": (0.0, 10.0),
                               "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),

@@ -306,7 +306,8 @@ class LandingTask:
         return v
 
     def tracking_term(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
-        """``-k_t |v - v_track| + k_r exp(-|v - v_track| / (s0 + c |v_track|))``; zeros when
+        """``-k_t e + k_r exp(-e / (s0 + c |v_track|))`` with the error
+        ``e = sqrt(e_y^2 + w^2 |e_h|^2)`` of ``v - v_track`` (``w = tracking_horizontal_weight``); zeros when
         ``tracking`` and ``tracking_reward`` are 0 (the paper's reward). ``v_track``: the
         field at ``states``, computed if not given."""
         rw = self.config.reward
@@ -314,7 +315,8 @@ class LandingTask:
             return np.zeros(states.shape[0])
         if v_track is None:
             v_track = self.tracking_velocity(states)
-        error = np.linalg.norm(states[:, 3:6] - v_track, axis=1)
+        diff = states[:, 3:6] - v_track
+        error = np.sqrt(diff[:, 1] ** 2 + rw.tracking_horizontal_weight ** 2 * (diff[:, 0] ** 2 + diff[:, 2] ** 2))
         out = -rw.tracking * error
         if rw.tracking_reward > 0.0:
             scale = rw.tracking_reward_speed_floor + rw.tracking_reward_relative * np.linalg.norm(v_track, axis=1)
