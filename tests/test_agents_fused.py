@@ -152,3 +152,27 @@ def test_bf16_training_lowers_td_error_and_is_deterministic(fused_update):
 def test_bf16_training_is_td3_ddpg_only():
     with pytest.raises(ValueError, match="train_precision"):
         make_agent(OBS, ACT, _config("sd3", train_precision="bf16"), seed=0)
+
+
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+def test_bf16_fused_gradients_match_fp32_autograd(algo):
+    """One update from the same state on the same batch: the hand-written bf16 gradients
+    (products and bias sums rounded to bf16) against autograd in fp32, per network group."""
+    cfg = dataclasses.replace(_config(algo), hidden_sizes=(64, 64))
+    warm = make_agent(OBS, ACT, cfg, seed=2)
+    for batch in _batches(20, size=128, seed=3):
+        warm.update(batch)  # past Adam's first steps, so the weights are not at init
+    state, batch = warm.state_tensors(), _batches(1, size=128, seed=4)[0]
+    grads = {}
+    for name, extra in {"bf16": {"train_precision": "bf16"}, "fp32": {"fused_update": False}}.items():
+        agent = make_agent(OBS, ACT, dataclasses.replace(cfg, **extra), seed=2)
+        agent.load_state_tensors(state)
+        agent.num_updates = 1  # the next update is an actor update (policy delay 2)
+        agent.update(batch)
+        grads[name] = {net: torch.cat([p.grad.reshape(-1) for p in module.parameters()])
+                       for net, module in (("critics", agent.critics[0]), ("actor", agent.actor))}
+    for net in ("critics", "actor"):
+        low, ref = grads["bf16"][net], grads["fp32"][net]
+        # bf16 keeps 8 significant bits (2^-8 = 0.4 % per rounding); compounded over the
+        # layers of a backward pass a few per cent (the benchmark's bound is 10 %)
+        assert float((low - ref).norm() / ref.norm()) < 0.06, net

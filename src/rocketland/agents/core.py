@@ -258,7 +258,7 @@ class TD3Agent(OffPolicyAgent):
         target = self._target_fused(b)
         q, acts = self.critics_fn.forward(obs, actions, dtype=self.train_dtype)  # [n, B]
         diff = q - target
-        self.critics_fn.backward_weights(diff * (2.0 / batch), obs, actions, acts)
+        self.critics_fn.backward_weights(diff * (2.0 / batch), acts)
         self._clip(self.critics)
         self.flat_critic_opt.step()
         losses = diff.square().mean(1)

@@ -344,7 +344,8 @@ class StackedCritics:
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor, members: slice = slice(None),
                 dtype: torch.dtype = torch.float32):
-        """Q [n, B] (fp32) and the post-ReLU activations [n, B, H] of every hidden layer;
+        """Q [n, B] (fp32) and what the backward passes need: the input [s, a] [B, S + A]
+        (in ``dtype``) and the post-ReLU activations [n, B, H] of every hidden layer;
         ``dtype`` other than fp32 = a no-grad evaluation with weights and inputs cast."""
         low = dtype != torch.float32
         st = self.p.cast(dtype)
@@ -354,18 +355,16 @@ class StackedCritics:
         w1 = torch.cat([w_obs, w_act], dim=2)  # [n, H, S + A]
         b1 = st("obs_in.bias")[members]
         if low:
-            # member by member into a contiguous [n, B, H] (bf16 bmm is ~30% slower on the
-            # strided view below); a bf16 product is as fast as fp32 here and needs no cast
-            x = torch.empty((n, B, width), dtype=dtype, device=obs.device)
-            for i in range(n):
-                torch.addmm(b1[i], obs_act, w1[i].t(), out=x[i])
-            x = x.relu_()
+            # one batched product on the shared input, into a contiguous [n, B, H] (bf16 bmm
+            # is ~30% slower on the strided view below; ~1.5x faster than a loop of addmm)
+            x = torch.baddbmm(b1.unsqueeze(1), obs_act.expand(n, B, obs_act.shape[1]),
+                              w1.transpose(1, 2)).relu_()
         else:
             # the narrow first layer of all members as one 2-D product on [s, a]:
             # [B, n * H], viewed as [n, B, H] (strided; the fp32 bmm takes it as is)
             x = torch.addmm(b1.reshape(-1), obs_act, w1.view(n * width, -1).t())
             x = x.relu_().view(B, n, width).transpose(0, 1)
-        acts = [x]
+        acts = [obs_act, x]
         for w_name, b_name in self.hidden:
             x = torch.baddbmm(st(b_name)[members].unsqueeze(1), x,
                               st(w_name)[members].transpose(1, 2)).relu_()
@@ -379,12 +378,12 @@ class StackedCritics:
                 torch.addmv(b_out[i], x[i], w_out[i, 0], out=q[i])
         return q.float(), acts
 
-    def backward_weights(self, dq: torch.Tensor, obs: torch.Tensor, act: torch.Tensor,
-                         acts: list[torch.Tensor]) -> None:
+    def backward_weights(self, dq: torch.Tensor, acts: list[torch.Tensor]) -> None:
         """Write dL/dtheta into the flat (fp32) gradient buffer, given dL/dQ [n, B] (all
         members). With bf16 activations (a ``forward`` in bf16, ``train_precision = "bf16"``)
-        the products run in bf16 (fp32 accumulation) on the bf16 copy of the weights and each
-        gradient is rounded to bf16 once, then written into the fp32 buffer."""
+        the products and bias sums run in bf16 (fp32 accumulation) on the bf16 copy of the
+        weights and each gradient is rounded to bf16 once, then written into the fp32 buffer
+        (a bias sum asked for in fp32 converts the whole [n, B, H] first: 2x slower)."""
         dtype = acts[-1].dtype
         low = dtype != torch.float32
         st, gr = self.p.cast(dtype), self.p.stacked_grad
@@ -400,23 +399,28 @@ class StackedCritics:
         dx = dq.unsqueeze(2) * st("out.weight")  # [n, B, H]
         for layer in range(self.n_hidden - 1, -1, -1):
             w_name, b_name = self.hidden[layer]
-            dz = torch.ops.aten.threshold_backward(dx, acts[layer + 1], 0)
+            dz = torch.ops.aten.threshold_backward(dx, acts[layer + 2], 0)
             if low:
-                gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer]))
-                gr(b_name).copy_(dz.sum(1, dtype=torch.float32))
+                gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer + 1]))
+                gr(b_name).copy_(dz.sum(1))
             else:
-                torch.bmm(dz.transpose(1, 2), acts[layer], out=gr(w_name))
+                torch.bmm(dz.transpose(1, 2), acts[layer + 1], out=gr(w_name))
                 torch.sum(dz, 1, out=gr(b_name))
             dx = torch.bmm(dz, st(w_name))
-        dz = torch.ops.aten.threshold_backward(dx, acts[0], 0)
+        dz = torch.ops.aten.threshold_backward(dx, acts[1], 0)
         g_obs, g_act = gr("obs_in.weight"), gr("act_in.weight")
-        obs_act, S = torch.cat([obs, act], dim=1).to(dtype), obs.shape[1]
-        for i in range(n):  # [H, S + A] per member, split into the two stored parts
-            g1 = torch.mm(dz[i].t(), obs_act)
-            g_obs[i].copy_(g1[:, :S])
-            g_act[i].copy_(g1[:, S:])
+        obs_act, S = acts[0], g_obs.shape[2]
+        if low:  # all members in one product on the shared input, split into the stored parts
+            g1 = torch.bmm(dz.transpose(1, 2), obs_act.expand(n, B, obs_act.shape[1]))
+            g_obs.copy_(g1[:, :, :S])
+            g_act.copy_(g1[:, :, S:])
+        else:
+            for i in range(n):  # [H, S + A] per member, split into the two stored parts
+                g1 = torch.mm(dz[i].t(), obs_act)
+                g_obs[i].copy_(g1[:, :S])
+                g_act[i].copy_(g1[:, S:])
         if low:
-            gr("obs_in.bias").copy_(dz.sum(1, dtype=torch.float32))
+            gr("obs_in.bias").copy_(dz.sum(1))
         else:
             torch.sum(dz, 1, out=gr("obs_in.bias"))
 
@@ -427,10 +431,10 @@ class StackedCritics:
         st = self.p.cast(dtype)
         dx = dq.to(dtype).unsqueeze(2) * st("out.weight")[members]
         for layer in range(self.n_hidden - 1, -1, -1):
-            dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 1]),
-                                                   acts[layer + 1], 0)
+            dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 2]),
+                                                   acts[layer + 2], 0)
             dx = torch.bmm(dz, st(self.hidden[layer][0])[members])
-        dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[0]), acts[0], 0)
+        dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[1]), acts[1], 0)
         return torch.bmm(dz, st("act_in.weight")[members]).float()
 
 
@@ -465,7 +469,7 @@ class FlatActor:
             w_name, b_name = self.layers[layer]
             if low:
                 gr(w_name)[0].copy_(torch.mm(dz.t(), acts[layer]))
-                gr(b_name)[0].copy_(dz.sum(0, dtype=torch.float32))
+                gr(b_name)[0].copy_(dz.sum(0))
             else:
                 torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
                 torch.sum(dz, 0, out=gr(b_name)[0])
