@@ -217,3 +217,34 @@ def test_evaluation_during_training_drops_the_start_curriculum():
                                              "initial": {"low_start_fraction": 0.0, "vy": -200.0}}
     assert kwargs["initial"]["low_start_fraction"] == 0.5  # not modified in place
     assert evaluation_env_kwargs({"observation": "paper"}) == {"observation": "paper"}
+
+
+def test_warm_start_begins_from_the_policy_file_and_records_it(tmp_path):
+    """run.init_policy: the new run's networks (and targets) start as the file's, which an
+    evaluation at step 0 would show; the export keeps the earlier training record; a file
+    that does not fit the run is refused, naming what differs."""
+    first = tmp_path / "first"
+    Trainer(small_config("sd3", 400), first, progress=False, tensorboard=False).train()
+    earlier = json.loads((first / "policy.json").read_text())["training"]
+    cfg = small_config("sd3", 400, seed=8, init_policy=str(first / "policy.json"))
+    trainer = Trainer(cfg, tmp_path / "second", progress=False, tensorboard=False)
+    policy = load_policy(first)
+    for name, net in policy.nets.items():
+        for target in (name, f"{name}_target"):
+            ours = trainer.agent.modules()[target].state_dict()
+            for key, value in net.state_dict().items():
+                assert np.array_equal(ours[key].numpy(), value.numpy()), (target, key)
+    trainer.train()
+    out = tmp_path / "second.json"
+    assert main(["export-policy", "--run-dir", str(tmp_path / "second"), "--out", str(out)]) == 0
+    record = json.loads(out.read_text())["training"]
+    assert record["env_steps"] == 400
+    assert record["init_policy"]["training"]["env_steps"] == earlier["env_steps"] == 400
+    assert record["init_policy"]["networks"] == ["actor1", "actor2", "critic1", "critic2"]
+    wrong = small_config("sd3", 400, init_policy=str(first / "policy.json"))
+    wrong.agent.hidden_sizes = (16, 16)
+    with pytest.raises(ValueError, match="hidden_sizes"):
+        Trainer(wrong, tmp_path / "third", progress=False, tensorboard=False)
+    with pytest.raises(FileNotFoundError):
+        Trainer(small_config("sd3", 400, init_policy=str(tmp_path / "none.json")), tmp_path / "fourth",
+                progress=False, tensorboard=False)

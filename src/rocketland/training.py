@@ -50,7 +50,7 @@ import torch
 from rocketland.agents.buffer import ReplayBuffer
 from rocketland.agents.config import TrainConfig, config_from_dict
 from rocketland.agents.core import OffPolicyAgent, make_agent
-from rocketland.agents.policy import atomic_save_safetensors, load_safetensors, save_policy
+from rocketland.agents.policy import atomic_save_safetensors, load_policy, load_safetensors, save_policy
 from rocketland.io import atomic_write, atomic_write_bytes, progress_rows
 
 CHECKPOINT_FORMAT = "rocketland-checkpoint/1"
@@ -305,6 +305,24 @@ def training_record(cfg: TrainConfig, global_step: int, episodes: int, num_updat
             "last_eval": dict(last_eval), "config": cfg.to_dict()}
 
 
+def warm_start(agent: OffPolicyAgent, path: str | Path, cfg: TrainConfig) -> dict[str, Any]:
+    """Load ``run.init_policy`` into ``agent`` (networks and targets); returns what the run
+    records about it: the file, the networks loaded and the file's own training record
+    (without its config, which the file keeps)."""
+    meta_path = Path(path)
+    policy = load_policy(meta_path)  # clear errors for missing or corrupt files
+    meta = policy.meta
+    mismatch = {key: (meta.get(key), want) for key, want in (
+        ("algo", cfg.agent.algo), ("obs_dim", agent.obs_dim), ("act_dim", agent.act_dim),
+        ("hidden_sizes", list(cfg.agent.hidden_sizes))) if meta.get(key) != want}
+    if mismatch:
+        raise ValueError(f"run.init_policy {path}: does not fit this run (file, run): {mismatch}")
+    tensors = {f"{name}.{k}": v for name, net in policy.nets.items() for k, v in net.state_dict().items()}
+    loaded = agent.load_policy_weights(tensors)
+    earlier = {k: v for k, v in (meta.get("training") or {}).items() if k != "config"}
+    return {"path": str(meta_path), "networks": loaded, "training": earlier}
+
+
 def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     """Write the policy of ``run_dir``'s latest checkpoint to ``out`` (``NAME.json`` +
     ``NAME.safetensors``, with the training record), plus ``NAME_progress.csv``: one row per
@@ -326,6 +344,8 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
         record = training_record(cfg, state["global_step"], state["episodes"], agent.num_updates,
                                  state.get("wall_clock_s", float("nan")), state.get("machine", {}),
                                  state.get("last_eval", {}))
+        if state.get("init_policy"):
+            record["init_policy"] = state["init_policy"]
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -373,6 +393,9 @@ class Trainer:
         self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
 
         self.agent = make_agent(self.obs_dim, self.act_dim, agent_cfg, self.device, run.seed)
+        self.init_policy_record: dict[str, Any] | None = None
+        if run.init_policy and _checkpoint is None:
+            self.init_policy_record = warm_start(self.agent, run.init_policy, cfg)
         # full capacity even for short runs (pages never written are never allocated), so a
         # run extended on resume keeps exactly the buffer an uninterrupted run would have
         self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, agent_cfg.buffer_size)
@@ -418,6 +441,7 @@ class Trainer:
             self.recent_return.extend(float(x) for x in s["recent_return"])
             self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
             self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
+            self.init_policy_record = s.get("init_policy")
             self.rng.bit_generator.state = s["rng"]["numpy"]
             version, internal, gauss = s["rng"]["python"]
             random.setstate((version, tuple(internal), gauss))
@@ -448,6 +472,7 @@ class Trainer:
             "recent_return": list(self.recent_return),
             "last_eval": self.last_eval,
             "csv_offset": self.log.offset(),
+            "init_policy": self.init_policy_record,
             "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
             "rng": {"numpy": self.rng.bit_generator.state,
                     "python": list(random.getstate()),

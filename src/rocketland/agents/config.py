@@ -129,6 +129,9 @@ class RunConfig:
     log_every: int = _f(1_000, "env steps between loss/SPS log rows", lo=1, hi=10**12)
     deterministic_torch: bool = _f(True, "torch.use_deterministic_algorithms: same seed, "
                                    "same machine, same result")
+    init_policy: str = _f("", "policy file (.json) whose networks start the run instead of a "
+                          "random init (a warm start: replay buffer and optimiser start empty; "
+                          "its training record is kept); '' = from scratch")
 
 
 @dataclass

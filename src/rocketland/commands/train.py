@@ -48,6 +48,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--resume", action="store_true",
                    help="continue the run in DIR from its latest checkpoint (its saved config "
                    "is used; only --total-steps may change)")
+    p.add_argument("--init-policy", metavar="FILE.json",
+                   help="warm start: the networks of this policy file (e.g. a shipped one) "
+                   "instead of a random init; buffer and optimiser start empty (run.init_policy)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     p.set_defaults(func=run)
     return p
@@ -61,14 +64,16 @@ def run(args: argparse.Namespace) -> int:
         ignored = [flag for flag, value in (("--algo", args.algo), ("--config", args.config),
                                             ("--seed", args.seed), ("--env", args.env),
                                             ("--num-envs", args.num_envs),
-                                            ("--device", args.device)) if value is not None]
+                                            ("--device", args.device),
+                                            ("--init-policy", args.init_policy)) if value is not None]
         if ignored:
             raise ValueError(f"--resume continues the saved configuration; drop {', '.join(ignored)}")
         trainer = Trainer.resume(args.run_dir, total_steps=args.total_steps, progress=progress)
     else:
         cfg = load_config(args.config, args.algo) if args.config else config_from_dict({}, args.algo)
         overrides = {"seed": args.seed, "total_steps": args.total_steps, "env_id": args.env,
-                     "num_envs": args.num_envs, "device": args.device}
+                     "num_envs": args.num_envs, "device": args.device,
+                     "init_policy": args.init_policy}
         cfg.run = dataclasses.replace(cfg.run, **{k: v for k, v in overrides.items()
                                                    if v is not None})
         validate(cfg.run)
