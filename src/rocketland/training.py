@@ -317,8 +317,7 @@ def warm_start(agent: OffPolicyAgent, path: str | Path, cfg: TrainConfig) -> dic
         ("hidden_sizes", list(cfg.agent.hidden_sizes))) if meta.get(key) != want}
     if mismatch:
         raise ValueError(f"run.init_policy {path}: does not fit this run (file, run): {mismatch}")
-    tensors = {f"{name}.{k}": v for name, net in policy.nets.items() for k, v in net.state_dict().items()}
-    loaded = agent.load_policy_weights(tensors)
+    loaded = agent.load_policy_weights(policy.nets)
     earlier = {k: v for k, v in (meta.get("training") or {}).items() if k != "config"}
     return {"path": str(meta_path), "networks": loaded, "training": earlier}
 

@@ -148,25 +148,21 @@ class OffPolicyAgent:
     def _after_load(self) -> None:
         """Hook: re-bind flat optimiser state after ``optimizer.load_state_dict``."""
 
-    def load_policy_weights(self, tensors: dict[str, torch.Tensor]) -> list[str]:
-        """Warm start from a policy file's tensors (``NAME.key`` for each of
+    def load_policy_weights(self, networks: dict[str, torch.nn.Module]) -> list[str]:
+        """Warm start from a loaded policy's networks (``LoadedPolicy.nets``, named as
         :meth:`policy_modules`): each network and its target get the weights; optimiser
         state is untouched. Returns the networks loaded (TD3/DDPG files hold the actor only,
         their critics stay as initialised)."""
         modules = self.modules()
-        loaded = []
         for name in self.policy_modules():
-            prefix = f"{name}."
-            state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
-            if not state:
-                raise ValueError(f"policy weights lack the network {name!r}")
+            if name not in networks:
+                raise ValueError(f"policy lacks the network {name!r}")
             try:
                 for target in (name, f"{name}_target"):
-                    modules[target].load_state_dict(state)
+                    modules[target].load_state_dict(networks[name].state_dict())
             except RuntimeError as exc:
                 raise ValueError(f"policy network {name!r} does not match this agent: {exc}") from exc
-            loaded.append(name)
-        return loaded
+        return list(self.policy_modules())
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
         try:

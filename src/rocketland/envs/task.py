@@ -316,7 +316,7 @@ class LandingTask:
         if v_track is None:
             v_track = self.tracking_velocity(states)
         diff = states[:, 3:6] - v_track
-        error = np.sqrt(diff[:, 1] ** 2 + rw.tracking_horizontal_weight ** 2 * (diff[:, 0] ** 2 + diff[:, 2] ** 2))
+        error = np.hypot(diff[:, 1], rw.tracking_horizontal_weight * np.hypot(diff[:, 0], diff[:, 2]))
         out = -rw.tracking * error
         if rw.tracking_reward > 0.0:
             scale = rw.tracking_reward_speed_floor + rw.tracking_reward_relative * np.linalg.norm(v_track, axis=1)
