@@ -297,12 +297,19 @@ def machine_description() -> dict[str, Any]:
 
 def training_record(cfg: TrainConfig, global_step: int, episodes: int, num_updates: int,
                     wall_clock_s: float, machine: dict[str, Any],
-                    last_eval: dict[str, float]) -> dict[str, Any]:
-    """How a policy was trained: stored in ``policy.json`` under ``"training"``."""
-    return {"algo": cfg.agent.algo, "seed": cfg.run.seed, "env_steps": int(global_step),
-            "episodes": int(episodes), "gradient_updates": int(num_updates),
-            "wall_clock_s": round(float(wall_clock_s), 1), "machine": machine,
-            "last_eval": dict(last_eval), "config": cfg.to_dict()}
+                    last_eval: dict[str, float], state: dict[str, Any] | None = None) -> dict[str, Any]:
+    """How a policy was trained: stored in ``policy.json`` under ``"training"``. From the
+    checkpoint ``state``: the warm start (``init_policy``) and the imitation phase, if any
+    (its env steps, episodes and wall-clock are *not* in the RL counts, but in the total
+    ``wall_clock_s``)."""
+    record = {"algo": cfg.agent.algo, "seed": cfg.run.seed, "env_steps": int(global_step),
+              "episodes": int(episodes), "gradient_updates": int(num_updates),
+              "wall_clock_s": round(float(wall_clock_s), 1), "machine": machine,
+              "last_eval": dict(last_eval), "config": cfg.to_dict()}
+    for key in ("init_policy", "imitation"):
+        if state and state.get(key):
+            record[key] = state[key]
+    return record
 
 
 def warm_start(agent: OffPolicyAgent, path: str | Path, cfg: TrainConfig) -> dict[str, Any]:
@@ -342,9 +349,7 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
         agent.load_state_tensors(ckpt.tensors)
         record = training_record(cfg, state["global_step"], state["episodes"], agent.num_updates,
                                  state.get("wall_clock_s", float("nan")), state.get("machine", {}),
-                                 state.get("last_eval", {}))
-        if state.get("init_policy"):
-            record["init_policy"] = state["init_policy"]
+                                 state.get("last_eval", {}), state)
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -398,6 +403,13 @@ class Trainer:
         # full capacity even for short runs (pages never written are never allocated), so a
         # run extended on resume keeps exactly the buffer an uninterrupted run would have
         self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, agent_cfg.buffer_size)
+        # imitation (rocketland.imitation): the teacher's labels and the phase's record
+        self.teacher_labels: dict[str, np.ndarray] | None = None
+        self.imitation_record: dict[str, Any] | None = None
+        if cfg.imitation.enabled:
+            from rocketland.imitation import check_teacher_fits
+
+            check_teacher_fits(cfg, self.scaler.low, self.scaler.high)
         self.global_step = 0
         self.segment = 0
         self.episodes = 0
@@ -441,6 +453,10 @@ class Trainer:
             self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
             self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
             self.init_policy_record = s.get("init_policy")
+            self.imitation_record = s.get("imitation")
+            if self.cfg.imitation.enabled:
+                self.teacher_labels = {"obs": ckpt.replay["teacher_obs"],
+                                       "actions": ckpt.replay["teacher_actions"]}
             self.rng.bit_generator.state = s["rng"]["numpy"]
             version, internal, gauss = s["rng"]["python"]
             random.setstate((version, tuple(internal), gauss))
@@ -457,7 +473,11 @@ class Trainer:
         tensors = self.agent.state_tensors()
         tensors["rng.torch_global"] = torch.get_rng_state()
         atomic_save_safetensors(tensors, ckpt_dir / "agent.safetensors")
-        _atomic_save_npz(self.buffer.state_arrays(), ckpt_dir / "replay.npz")
+        arrays = self.buffer.state_arrays()
+        if self.teacher_labels is not None:
+            arrays["teacher_obs"] = self.teacher_labels["obs"]
+            arrays["teacher_actions"] = self.teacher_labels["actions"]
+        _atomic_save_npz(arrays, ckpt_dir / "replay.npz")
         state = {
             "format": CHECKPOINT_FORMAT,
             "global_step": self.global_step,
@@ -472,6 +492,7 @@ class Trainer:
             "last_eval": self.last_eval,
             "csv_offset": self.log.offset(),
             "init_policy": self.init_policy_record,
+            "imitation": self.imitation_record,
             "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
             "rng": {"numpy": self.rng.bit_generator.state,
                     "python": list(random.getstate()),
@@ -509,8 +530,15 @@ class Trainer:
     def train(self, *, _stop_after: int | None = None) -> dict[str, Any]:
         """Run to ``run.total_steps`` env steps. ``_stop_after`` (tests) simulates a crash:
         it returns after that many env steps without writing a final checkpoint."""
-        run, agent_cfg = self.cfg.run, self.cfg.agent
+        run, agent_cfg, im = self.cfg.run, self.cfg.agent, self.cfg.imitation
         n = run.num_envs
+        if im.enabled and self.teacher_labels is None:
+            from rocketland.imitation import pretrain
+
+            self.teacher_labels, self.imitation_record = pretrain(
+                self.agent, self.cfg, self.buffer, progress=self.progress)
+            self._run_eval()  # the cloned policy, at env step 0 of RL
+            self.imitation_record["eval"] = dict(self.last_eval)
         obs = self._start_segment()
         bar = None
         if self.progress:
@@ -550,7 +578,8 @@ class Trainer:
             # 4. learn
             for _ in range(updates_due(agent_cfg.updates_per_step, agent_cfg.learning_starts,
                                        self.global_step, n)):
-                metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng))
+                metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng),
+                                            **self._teacher_terms())
             # 5. log, evaluate, checkpoint
             if self.global_step % run.log_every < n and metrics:
                 for tag, value in metrics.items():
@@ -582,12 +611,32 @@ class Trainer:
                     action_low=self.scaler.low, action_high=self.scaler.high,
                     training=training_record(self.cfg, self.global_step, self.episodes,
                                              self.agent.num_updates, self.wall_clock_s(),
-                                             machine_description(), self.last_eval))
+                                             machine_description(), self.last_eval,
+                                             {"init_policy": self.init_policy_record,
+                                              "imitation": self.imitation_record}))
         self.log.close()
         self.envs.close()
         self.eval_envs.close()
         return {"global_step": self.global_step, "episodes": self.episodes,
                 "eval": dict(self.last_eval), "policy": str(self.run_dir / "policy.json")}
+
+    def _teacher_terms(self) -> dict[str, Any]:
+        """The update's imitation arguments: critics alone for the first
+        ``critic_warmup_updates``, then a cloning batch with weight ``bc_weight`` (fading to
+        0 over ``bc_anneal_steps`` env steps when set)."""
+        im = self.cfg.imitation
+        if self.teacher_labels is None:
+            return {}
+        if self.agent.num_updates < im.critic_warmup_updates:
+            return {"update_actor": False}
+        weight = im.bc_weight
+        if im.bc_anneal_steps:
+            weight *= max(0.0, 1.0 - self.global_step / im.bc_anneal_steps)
+        if weight <= 0.0:
+            return {}
+        idx = self.rng.integers(0, len(self.teacher_labels["obs"]), size=self.cfg.agent.batch_size)
+        return {"teacher": {"obs": self.teacher_labels["obs"][idx],
+                            "actions": self.teacher_labels["actions"][idx], "weight": weight}}
 
     def _postfix(self, start_step: int, start_time: float) -> dict[str, str]:
         sps = (self.global_step - start_step) / max(time.perf_counter() - start_time, 1e-9)

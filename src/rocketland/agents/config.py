@@ -9,6 +9,8 @@ Configs come from TOML files with up to three tables::
     beta = 0.05
     [run]                        # RunConfig fields
     total_steps = 2_000_000
+    [imitation]                  # ImitationConfig fields (a teacher before and during RL)
+    teacher = "gfold"
     [env_kwargs]                 # passed verbatim to the environment constructor
     observation = "extended"
 
@@ -134,12 +136,59 @@ class RunConfig:
                           "its training record is kept); '' = from scratch")
 
 
+TEACHERS = ("", "gfold")
+
+
+@dataclass
+class ImitationConfig:
+    """Learning from a teacher before and during RL (off by default: the paper learns alone).
+
+    With ``teacher = "gfold"`` the run starts by imitating the guidance baseline
+    (:mod:`rocketland.imitation`): the teacher flies ``teacher_episodes`` landings, then
+    ``dagger_rounds`` rounds of DAgger (Ross et al. 2011) let the learner fly while the teacher
+    labels every state it visits; all actors are fitted to the labels by least squares. Every
+    transition flown goes into the replay buffer, and during RL the actor loss keeps a
+    behaviour-cloning term on the labelled states (TD3+BC, Fujimoto & Gu 2021).
+    """
+
+    teacher: str = _f("", "'' = no teacher (pure RL, as the paper); 'gfold' = the guidance "
+                      "baseline of rocketland.guidance", choices=TEACHERS)
+    teacher_episodes: int = _f(60, "landings flown by the teacher first (~1.6 s each on one "
+                               "core; 60 give ~15k labelled steps)", lo=1, hi=100_000)
+    dagger_rounds: int = _f(6, "rounds in which the learner flies and the teacher labels; "
+                            "measured: plain cloning lands none of 10-20 evaluation "
+                            "cases, 2-3 rounds a third to a half (docs/training-notes.md, session 5)", lo=0, hi=1000)
+    dagger_episodes: int = _f(40, "landings flown by the learner per DAgger round", lo=1,
+                              hi=100_000)
+    fit_steps: int = _f(10_000, "least-squares steps on all labels after each round",
+                        lo=1, hi=10**9)
+    fit_lr: float = _f(1e-3, "Adam step size of the fit", lo=1e-8, hi=1.0)
+    fit_batch_size: int = _f(256, "labels per fit step", lo=1, hi=65_536)
+    workers: int = _f(2, "processes flying the teacher's landings (the solver is the cost)",
+                      lo=1, hi=256)
+    bc_weight: float = _f(
+        0.4, "weight w of the cloning term in the actor loss during RL, -Q / mean(abs Q) + "
+        "w (pi(s) - a_teacher)^2 on a batch of labelled states: TD3+BC's 1/alpha with "
+        "Fujimoto & Gu's alpha = 2.5; 0 = pure RL after the imitation phase", lo=0.0, hi=1e9)
+    bc_anneal_steps: int = _f(
+        0, "env steps over which the cloning term fades linearly to 0 (0 = kept throughout)",
+        lo=0, hi=10**12)
+    critic_warmup_updates: int = _f(
+        5_000, "gradient updates of the critics alone before the actors move: an untrained "
+        "critic would pull the cloned policy off", lo=0, hi=10**9)
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.teacher)
+
+
 @dataclass
 class TrainConfig:
     """Everything a ``rocketland train`` run needs; saved into checkpoints and policy files."""
 
     agent: AgentConfig = field(default_factory=AgentConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -219,9 +268,10 @@ def _check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
     return value
 
 
-def validate(cfg: AgentConfig | RunConfig, section: str | None = None) -> None:
+def validate(cfg: AgentConfig | RunConfig | ImitationConfig, section: str | None = None) -> None:
     """Raise ValueError naming the first field whose value is of the wrong type or range."""
-    section = section or ("agent" if isinstance(cfg, AgentConfig) else "run")
+    section = section or {AgentConfig: "agent", RunConfig: "run",
+                          ImitationConfig: "imitation"}[type(cfg)]
     for f in dataclasses.fields(cfg):
         setattr(cfg, f.name, _check_value(section, f, getattr(cfg, f.name)))
     if isinstance(cfg, AgentConfig) and cfg.target_noise_clip < 0:
@@ -242,7 +292,7 @@ def _apply(section: str, cfg: Any, values: dict[str, Any]) -> Any:
 
 def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConfig:
     """Build and validate a TrainConfig from a TOML-shaped dict (see module docstring)."""
-    allowed = {"preset", "agent", "run", "env_kwargs"}
+    allowed = {"preset", "agent", "run", "imitation", "env_kwargs"}
     for key in data:
         if key not in allowed:
             raise ValueError(f"{key}: unknown top-level key; allowed: {', '.join(sorted(allowed))}")
@@ -254,12 +304,14 @@ def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConf
     _apply("agent", agent, agent_values)
     agent.algo = algo
     run = _apply("run", RunConfig(), data.get("run", {}))
+    imitation = _apply("imitation", ImitationConfig(), data.get("imitation", {}))
     env_kwargs = data.get("env_kwargs", {})
     if not isinstance(env_kwargs, dict):
         raise ValueError("[env_kwargs] must be a table")
-    cfg = TrainConfig(agent=agent, run=run, env_kwargs=dict(env_kwargs))
+    cfg = TrainConfig(agent=agent, run=run, imitation=imitation, env_kwargs=dict(env_kwargs))
     validate(cfg.agent)
     validate(cfg.run)
+    validate(cfg.imitation)
     return cfg
 
 

@@ -14,6 +14,7 @@ All actions live in [-1, 1]; the training loop rescales to the environment's bou
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 import numpy as np
 import torch
@@ -90,16 +91,31 @@ class OffPolicyAgent:
                 torch.nn.utils.clip_grad_norm_(net.parameters(), self.cfg.max_grad_norm)
         optimizer.step()
 
-    def _actor_loss(self, actor: Actor, critic: Critic, obs: torch.Tensor) -> torch.Tensor:
+    def _actor_loss(self, actor: Actor, critic: Critic, obs: torch.Tensor,
+                    teacher: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """-mean Q(s, pi(s)); with ``teacher`` (labelled states ``obs``, their ``actions`` and
+        the cloning ``weight`` w) TD3+BC's loss (Fujimoto & Gu 2021, eq. 3, divided by their
+        alpha = 1/w): ``-Q / mean|Q| + w mean (pi(s_t) - a_t)^2``, the Q scale detached."""
         # the critic is only differentiated through, not trained here: freezing its weights
         # skips computing their gradients
         critic.requires_grad_(False)
-        loss = -critic(obs, actor(obs)).mean()
+        q = critic(obs, actor(obs))
         critic.requires_grad_(True)
-        return loss
+        if teacher is None:
+            return -q.mean()
+        scale = 1.0 / q.detach().abs().mean().clamp_min(1e-6)
+        cloning = F.mse_loss(actor(teacher["obs"]), teacher["actions"])
+        return -scale * q.mean() + teacher["weight"] * cloning
 
     def batch_to_tensors(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
+
+    def teacher_tensors(self, teacher: dict[str, Any] | None) -> dict[str, Any] | None:
+        if teacher is None:
+            return None
+        return {"obs": torch.as_tensor(teacher["obs"], device=self.device),
+                "actions": torch.as_tensor(teacher["actions"], device=self.device),
+                "weight": float(teacher["weight"])}
 
     # --- acting ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -117,7 +133,11 @@ class OffPolicyAgent:
         return action.astype(np.float32)
 
     # --- learning --------------------------------------------------------------------------
-    def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
+               update_actor: bool = True) -> dict[str, torch.Tensor]:
+        """One gradient update on ``batch``. ``teacher`` (``obs``, ``actions``, ``weight``)
+        adds TD3+BC's cloning term to the actor loss; ``update_actor=False`` steps the
+        critics (and the targets' Polyak averages) only (rocketland.imitation)."""
         raise NotImplementedError
 
     # --- state -----------------------------------------------------------------------------
@@ -314,10 +334,15 @@ class TD3Agent(OffPolicyAgent):
                 next_q = torch.minimum(next_q, target(b["next_obs"], next_action).float())
         return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
 
-    def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
+               update_actor: bool = True) -> dict[str, torch.Tensor]:
         b = self.batch_to_tensors(batch)
         if self.fused:
+            if teacher is not None or not update_actor:
+                raise ValueError("a teacher (imitation.teacher) with ddpg/td3 needs "
+                                 "agent.fused_update = false")
             return self._update_fused(b)
+        teacher_t = self.teacher_tensors(teacher)
         self.num_updates += 1
         target = self.target_values(b)
         low = self.train_dtype != torch.float32
@@ -330,13 +355,15 @@ class TD3Agent(OffPolicyAgent):
         if self.n_critics > 1:
             metrics["losses/qf2_loss"] = losses[1].detach()
         if self.num_updates % self.policy_delay == 0:
-            with torch.autocast(self.device.type, dtype=self.train_dtype, enabled=low):
-                actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"]).float()
-            self._step(self.actor_opt, actor_loss, [self.actor])
+            if update_actor:
+                with torch.autocast(self.device.type, dtype=self.train_dtype, enabled=low):
+                    actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"],
+                                                  teacher_t).float()
+                self._step(self.actor_opt, actor_loss, [self.actor])
+                metrics["losses/actor_loss"] = actor_loss.detach()
             for critic, target_net in zip(self.critics, self.critic_targets, strict=True):
                 polyak_update(target_net, critic, self.cfg.tau)
             polyak_update(self.actor_target, self.actor, self.cfg.tau)
-            metrics["losses/actor_loss"] = actor_loss.detach()
         return metrics
 
     def modules(self) -> dict[str, torch.nn.Module]:
@@ -405,7 +432,8 @@ class SD3Agent(OffPolicyAgent):
         soft_value = softmax_operator(next_q, cfg.beta, log_density)  # [P, B]
         return b["rewards"] + cfg.gamma * (1.0 - b["terminated"]) * soft_value
 
-    def update(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
+               update_actor: bool = True) -> dict[str, torch.Tensor]:
         """Per pair i: critic i, then actor i against critic i, then pair i's targets.
 
         With ``batched_pair_targets`` both targets come first (one pass over the samples of
@@ -415,6 +443,7 @@ class SD3Agent(OffPolicyAgent):
         Without it, pair 2's target is computed after pair 1's soft update (authors' order).
         """
         b = self.batch_to_tensors(batch)
+        teacher_t = self.teacher_tensors(teacher)
         self.num_updates += 1
         metrics: dict[str, torch.Tensor] = {}
         if self.cfg.batched_pair_targets:
@@ -422,9 +451,10 @@ class SD3Agent(OffPolicyAgent):
             q = [self.critics[i](b["obs"], b["actions"]) for i in range(2)]
             critic_losses = [F.mse_loss(q[i], targets[i]) for i in range(2)]
             self._step(self.critic_opt, critic_losses[0] + critic_losses[1], self.critics)
-            actor_losses = [self._actor_loss(self.actors[i], self.critics[i], b["obs"])
-                            for i in range(2)]
-            self._step(self.actor_opt, actor_losses[0] + actor_losses[1], self.actors)
+            if update_actor:
+                actor_losses = [self._actor_loss(self.actors[i], self.critics[i], b["obs"],
+                                                 teacher_t) for i in range(2)]
+                self._step(self.actor_opt, actor_losses[0] + actor_losses[1], self.actors)
             for i in range(2):
                 self._soft_update_pair(i)
         else:
@@ -434,14 +464,17 @@ class SD3Agent(OffPolicyAgent):
                 q.append(self.critics[i](b["obs"], b["actions"]))
                 critic_losses.append(F.mse_loss(q[i], y))
                 self._step(self.critic_opt, critic_losses[i], [self.critics[i]])
-                actor_losses.append(self._actor_loss(self.actors[i], self.critics[i], b["obs"]))
-                self._step(self.actor_opt, actor_losses[i], [self.actors[i]])
+                if update_actor:
+                    actor_losses.append(self._actor_loss(self.actors[i], self.critics[i],
+                                                         b["obs"], teacher_t))
+                    self._step(self.actor_opt, actor_losses[i], [self.actors[i]])
                 self._soft_update_pair(i)
         for i in range(2):
             metrics[f"losses/qf{i + 1}_loss"] = critic_losses[i].detach()
             metrics[f"losses/qf{i + 1}_values"] = q[i].detach().mean()
-        metrics["losses/actor_loss"] = actor_losses[0].detach()
-        metrics["losses/actor2_loss"] = actor_losses[1].detach()
+        if update_actor:
+            metrics["losses/actor_loss"] = actor_losses[0].detach()
+            metrics["losses/actor2_loss"] = actor_losses[1].detach()
         return metrics
 
     def _soft_update_pair(self, i: int) -> None:

@@ -1,0 +1,144 @@
+"""Learning from the guidance baseline (rocketland.imitation): DAgger phase, cloning term,
+config errors, exact resume with a teacher."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from rocketland.agents import config_from_dict
+from rocketland.agents.buffer import ReplayBuffer
+from rocketland.agents.core import make_agent
+from rocketland.imitation import fit_actors, flight_seeds, pretrain
+from rocketland.training import Trainer
+from test_training import assert_same_weights, curve, final_weights
+
+
+def rocket_config(total_steps: int = 96, **imitation):
+    """The rocket with a teacher, everything tiny: one teacher landing, one DAgger round of
+    one landing, a few fit steps; 4 envs, checkpoint at 48 steps."""
+    values = {"teacher": "gfold", "teacher_episodes": 1, "dagger_rounds": 1,
+              "dagger_episodes": 1, "fit_steps": 20, "workers": 1,
+              "critic_warmup_updates": 3}
+    values.update(imitation)
+    return config_from_dict({
+        "agent": {"algo": "sd3", "hidden_sizes": [16, 16], "num_noise_samples": 2,
+                  "batch_size": 16, "learning_starts": 0, "updates_per_step": 0.25,
+                  "buffer_size": 5000},
+        "run": {"total_steps": total_steps, "num_envs": 4, "eval_every": 0, "eval_episodes": 1,
+                "checkpoint_every": 48, "log_every": 8, "num_threads": 1, "device": "cpu",
+                "seed": 3},
+        "imitation": values,
+        "env_kwargs": {"observation": "extended"}})
+
+
+def test_config_errors_name_the_imitation_field():
+    with pytest.raises(ValueError, match="imitation.teacher"):
+        config_from_dict({"imitation": {"teacher": "oracle"}})
+    with pytest.raises(ValueError, match="imitation.bc_weight"):
+        config_from_dict({"imitation": {"bc_weight": -1.0}})
+    with pytest.raises(ValueError, match="imitation.tutor: unknown key"):
+        config_from_dict({"imitation": {"tutor": "gfold"}})
+    assert not config_from_dict({}).imitation.enabled  # pure RL unless asked
+
+
+def test_teacher_needs_the_rocket_env(tmp_path):
+    cfg = config_from_dict({"preset": "sb3", "run": {"env_id": "Pendulum-v1", "num_threads": 1},
+                            "imitation": {"teacher": "gfold"}}, "td3")
+    with pytest.raises(ValueError, match="imitation.teacher.*Pendulum"):
+        Trainer(cfg, tmp_path / "p", progress=False, tensorboard=False)
+
+
+def test_fused_td3_refuses_a_teacher_term():
+    cfg = config_from_dict({"agent": {"hidden_sizes": [8, 8]}}, "td3")
+    agent = make_agent(3, 1, cfg.agent)
+    batch = ReplayBuffer(3, 1, 10)
+    batch.add(np.zeros((4, 3)), np.zeros((4, 1)), np.zeros(4), np.zeros((4, 3)), np.zeros(4))
+    sample = batch.sample(4, np.random.default_rng(0))
+    if agent.fused:
+        with pytest.raises(ValueError, match="fused_update = false"):
+            agent.update(sample, update_actor=False)
+
+
+@pytest.mark.parametrize("algo", ["td3", "sd3"])
+def test_cloning_term_pulls_the_actor_to_the_teacher_and_warmup_freezes_it(algo):
+    cfg = config_from_dict({"agent": {"hidden_sizes": [16, 16], "fused_update": False,
+                                      "num_noise_samples": 2, "actor_lr": 3e-3,
+                                      "policy_delay": 1}}, algo)
+    agent = make_agent(4, 2, cfg.agent, seed=0)
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(4, 2, 1000)
+    buffer.add(rng.normal(size=(256, 4)), rng.uniform(-1, 1, (256, 2)), rng.normal(size=256),
+               rng.normal(size=(256, 4)), np.zeros(256))
+    teacher_obs = rng.normal(size=(64, 4)).astype(np.float32)
+    teacher_actions = np.tile(np.array([[0.6, -0.4]], np.float32), (64, 1))
+
+    def cloning_error():
+        with torch.no_grad():
+            return float(((agent.actors[0](torch.as_tensor(teacher_obs))
+                           - torch.as_tensor(teacher_actions)) ** 2).mean())
+
+    before = [p.clone() for p in agent.actors[0].parameters()]
+    agent.update(buffer.sample(64, rng), update_actor=False)
+    for p, q in zip(before, agent.actors[0].parameters(), strict=True):
+        assert torch.equal(p, q)  # critics alone
+    start = cloning_error()
+    teacher = {"obs": teacher_obs, "actions": teacher_actions, "weight": 100.0}
+    for _ in range(150):
+        agent.update(buffer.sample(64, rng), teacher=teacher)
+    assert cloning_error() < 0.2 * start
+
+
+def test_fit_actors_reaches_a_linear_teacher():
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(2000, 5)).astype(np.float32)
+    actions = np.tanh(obs @ rng.normal(size=(5, 2)) * 0.5).astype(np.float32)
+    cfg = config_from_dict({"agent": {"hidden_sizes": [32, 32]}}, "sd3")
+    agent = make_agent(5, 2, cfg.agent, seed=0)
+    baseline = float(np.mean(actions ** 2))
+    loss = fit_actors(agent.actors, obs, actions, 1500, 3e-3, 128, torch.Generator().manual_seed(0))
+    assert loss < 0.05 * baseline
+    for actor in agent.actors:  # both SD3 actors are fitted
+        with torch.no_grad():
+            err = float(((actor(torch.as_tensor(obs)) - torch.as_tensor(actions)) ** 2).mean())
+        assert err < 0.05 * baseline
+
+
+def test_flight_seeds_are_disjoint_across_rounds_and_from_evaluation():
+    seeds = [s for k in range(5) for s in flight_seeds(0, k, 200)]
+    assert len(set(seeds)) == len(seeds)
+    assert min(seeds) > 1_000_000 + 100_000  # evaluation uses 1e6 + i
+
+
+def test_pretrain_labels_every_flown_state_and_syncs_targets():
+    cfg = rocket_config()
+    agent = make_agent(24, 3, cfg.agent, seed=0)
+    buffer = ReplayBuffer(24, 3, 5000)
+    labels, record = pretrain(agent, cfg, buffer, progress=False)
+    assert len(buffer) == record["env_steps"] == len(labels["obs"]) == record["labels"]
+    assert [r["flown_by"] for r in record["rounds"]] == ["teacher", "learner"]
+    assert record["rounds"][0]["success_rate"] == 1.0  # the teacher lands (docs/guidance.md)
+    # round 0 stored the teacher's own actions: executed action == label there
+    n0 = record["rounds"][0]["labels"]
+    np.testing.assert_array_equal(buffer.actions[:n0], labels["actions"][:n0])
+    assert np.all(np.abs(labels["actions"]) <= 1.0)
+    for actor, target in zip(agent.actors, agent.actor_targets, strict=True):
+        for p, q in zip(actor.parameters(), target.parameters(), strict=True):
+            assert torch.equal(p, q)
+
+
+def test_run_with_teacher_resumes_exactly_and_records_the_phase(tmp_path):
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    Trainer(rocket_config(), full, progress=False, tensorboard=False).train()
+    Trainer(rocket_config(), cut, progress=False, tensorboard=False).train(_stop_after=72)
+    Trainer.resume(cut, progress=False, tensorboard=False).train()
+    assert curve(cut) == curve(full)
+    assert any(r["tag"] == "losses/actor_loss" for r in curve(full))  # past the warm-up
+    assert_same_weights(final_weights(cut), final_weights(full))
+    training = json.loads((full / "policy.json").read_text())["training"]
+    assert training["imitation"]["teacher"] == "gfold"
+    assert training["imitation"]["episodes"] == 2
+    assert "eval/success_rate" in training["imitation"]["eval"]
