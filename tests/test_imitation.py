@@ -142,3 +142,18 @@ def test_run_with_teacher_resumes_exactly_and_records_the_phase(tmp_path):
     assert training["imitation"]["teacher"] == "gfold"
     assert training["imitation"]["episodes"] == 2
     assert "eval/success_rate" in training["imitation"]["eval"]
+
+
+def test_teacher_touchdown_speed_reaches_the_teacher():
+    """The teacher's landing ends at about the vertical speed it is told to aim for."""
+    from rocketland.envs.task import FINE_VELOCITY_SCALE
+    from rocketland.imitation import fly_labelled
+
+    speeds = {}
+    for aim in (0.5, 1.0):
+        flight = fly_labelled("rocketland/RocketLanding-v0", {"observation": "extended"}, 11,
+                              None, (16, 16), {"touchdown_speed": aim})
+        assert flight["success"]
+        assert flight["terminated"][-1] == 1.0 and not flight["terminated"][:-1].any()
+        speeds[aim] = -float(flight["next_obs"][-1, 22]) * FINE_VELOCITY_SCALE[1]
+    assert abs(speeds[0.5] - 0.5) < 0.25 and abs(speeds[1.0] - 1.0) < 0.25, speeds

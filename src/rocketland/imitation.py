@@ -50,7 +50,7 @@ def flight_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
 
 def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
                  actor_state: dict[str, torch.Tensor] | None,
-                 hidden_sizes: tuple[int, ...]) -> dict[str, Any]:
+                 hidden_sizes: tuple[int, ...], teacher_settings: dict[str, Any]) -> dict[str, Any]:
     """One landing: the learner flies if ``actor_state`` is given, else the teacher; the
     teacher labels every state either way. Returns the transitions (the executed action in
     ``actions``, the teacher's in ``teacher_actions``), ``success`` and ``end_reason``."""
@@ -61,7 +61,7 @@ def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
 
     torch.set_num_threads(1)
     env = gym.make(env_id, **env_kwargs)
-    teacher = GfoldController(env.unwrapped.config)
+    teacher = GfoldController(env.unwrapped.config, **teacher_settings)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     actor = None
     if actor_state is not None:
@@ -139,6 +139,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
     t0 = time.perf_counter()
     generator = torch.Generator().manual_seed(run.seed + 7)
     hidden = tuple(cfg.agent.hidden_sizes)
+    teacher_settings = {"touchdown_speed": im.teacher_touchdown_speed}
     labels_obs: list[np.ndarray] = []
     labels_act: list[np.ndarray] = []
     rounds: list[dict[str, Any]] = []
@@ -151,7 +152,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
             if k > 0:
                 learner = {n: t.detach().cpu().clone() for n, t in agent.actors[0].state_dict().items()}
                 count = im.dagger_episodes
-            jobs = [(run.env_id, cfg.env_kwargs, s, learner, hidden)
+            jobs = [(run.env_id, cfg.env_kwargs, s, learner, hidden, teacher_settings)
                     for s in flight_seeds(run.seed, k, count)]
             flights = pool.map(_fly_star, jobs)
             for f in flights:
@@ -176,7 +177,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
                       f"fit loss {loss:.4f}, {row['wall_clock_s']:.0f} s", file=sys.stderr,
                       flush=True)
     sync_actor_targets(agent)
-    record = {"teacher": im.teacher, "env_steps": env_steps,
+    record = {"teacher": im.teacher, "teacher_settings": teacher_settings, "env_steps": env_steps,
               "episodes": im.teacher_episodes + im.dagger_rounds * im.dagger_episodes,
               "labels": int(len(obs)), "wall_clock_s": round(time.perf_counter() - t0, 1),
               "rounds": rounds}
