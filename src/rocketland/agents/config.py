@@ -154,9 +154,9 @@ class ImitationConfig:
     teacher: str = _f("", "'' = no teacher (pure RL, as the paper); 'gfold' = the guidance "
                       "baseline of rocketland.guidance", choices=TEACHERS)
     teacher_touchdown_speed: float = _f(
-        0.5, "vertical speed (m/s) the teacher aims for at touchdown (the controller's own "
-        "default is 1.0): a clone's touchdown speed scatters by about +-1 m/s (measured: a clone "
-        "of the 1.0 m/s teacher landed 23/100 cases at 2.1-4.5 m/s, C1 allows < 2)",
+        1.0, "vertical speed (m/s) the teacher aims for at touchdown, the controller's default; "
+        "measured (session 5, 100 cases): a clone of the 1.0 m/s teacher landed 76 % under C1, "
+        "one of a 0.5 m/s teacher 26 % (more of its touchdowns above C1's 2 m/s)",
         lo=0.1, hi=2.0)
     teacher_episodes: int = _f(60, "landings flown by the teacher first (~1.6 s each on one "
                                "core; 60 give ~15k labelled steps)", lo=1, hi=100_000)
