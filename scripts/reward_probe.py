@@ -5,7 +5,7 @@ baseline score far above simple policies?) and a diagnosis of a trained policy.
     .venv/bin/python scripts/reward_probe.py                       # gfold + constant throttles
     .venv/bin/python scripts/reward_probe.py --policy src/rocketland/policies/sd3.json
 
-The reward is the ``[env_kwargs].reward`` of ``--config`` (default configs/sd3_rocket.toml);
+The reward is the ``[env_kwargs].reward`` of ``--config`` (default configs/experiments/sd3-pure-rl.toml, the tracking-field reward);
 starts are Table 2 (the config's curriculum is dropped).
 """
 
@@ -33,7 +33,7 @@ class ConstantAction:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--config", default="configs/sd3_rocket.toml")
+    p.add_argument("--config", default="configs/experiments/sd3-pure-rl.toml")
     p.add_argument("--policy", help="score this policy instead of gfold and constant throttles")
     p.add_argument("--cases", type=int, default=6)
     p.add_argument("--seed", type=int, default=123)

@@ -20,7 +20,7 @@ from rocketland.evaluation import GuidanceController, evaluation_cases, load_pol
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("policy", help="a policy file, or 'gfold'")
-    p.add_argument("--config", default="configs/sd3_rocket.toml", help="whose field (reward) to show")
+    p.add_argument("--config", default="configs/experiments/sd3-pure-rl.toml", help="whose field (reward) to show")
     p.add_argument("--cases", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--below", type=float, default=600.0, help="m: trace below this altitude")
