@@ -161,8 +161,9 @@ class ImitationConfig:
     teacher_episodes: int = _f(60, "landings flown by the teacher first (~1.6 s each on one "
                                "core; 60 give ~15k labelled steps)", lo=1, hi=100_000)
     dagger_rounds: int = _f(6, "rounds in which the learner flies and the teacher labels; "
-                            "measured: plain cloning lands none of 10-20 evaluation "
-                            "cases, 2-3 rounds a third to a half (docs/training-notes.md, session 5)", lo=0, hi=1000)
+                            "measured (session 5, shipped runs use 8): the learner's own "
+                            "landings met C1 in 0-8 % of rounds 1-2 and 65-88 % from round 5 on",
+                            lo=0, hi=1000)
     dagger_episodes: int = _f(40, "landings flown by the learner per DAgger round", lo=1,
                               hi=100_000)
     fit_steps: int = _f(10_000, "least-squares steps on all labels after each round",
