@@ -5,8 +5,9 @@ baseline score far above simple policies?) and a diagnosis of a trained policy.
     .venv/bin/python scripts/reward_probe.py                       # gfold + constant throttles
     .venv/bin/python scripts/reward_probe.py --policy src/rocketland/policies/sd3.json
 
-The reward is the ``[env_kwargs].reward`` of ``--config`` (default configs/experiments/sd3-pure-rl.toml, the tracking-field reward);
-starts are Table 2 (the config's curriculum is dropped).
+The reward is the ``[env_kwargs].reward`` of ``--config`` (default
+configs/experiments/sd3-pure-rl.toml, the tracking-field reward); starts are Table 2
+(the config's curriculum is dropped).
 """
 
 from __future__ import annotations
