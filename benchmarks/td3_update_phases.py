@@ -57,17 +57,9 @@ def phased_update(agent, buf: ReplayBuffer, rng: np.random.Generator, times: dic
     agent.flat_critic_opt.step()
     tick("critic Adam")
     if agent.num_updates % agent.policy_delay == 0:
-        first = slice(0, 1)
-        action, actor_acts = agent.actor_fn.forward(obs, agent.train_dtype)
-        _, critic_acts = agent.critics_fn.forward(obs, action, first, agent.train_dtype)
-        d_q = torch.full((1, 1), -1.0 / n, device=agent.device)
-        d_action = agent.critics_fn.backward_action(d_q, critic_acts, first)[0]
-        agent.actor_fn.backward_weights(d_action, action, actor_acts)
-        agent._clip([agent.actor])
-        agent.flat_actor_opt.step()
+        agent._actor_step_fused(obs)
         tick("actor step (every 2nd update)")
-        agent.flat_critic_targets.lerp_from(agent.flat_critics, agent.cfg.tau)
-        agent.flat_actor_target.lerp_from(agent.flat_actor, agent.cfg.tau)
+        agent._soft_update_fused()
         tick("Polyak")
 
 

@@ -25,6 +25,7 @@ not depend on the number of workers.
 
 from __future__ import annotations
 
+import collections
 import multiprocessing
 import sys
 import time
@@ -100,15 +101,14 @@ def fit_actors(actors: list[Actor], obs: np.ndarray, actions: np.ndarray, steps:
                lr: float, batch_size: int, generator: torch.Generator) -> float:
     """Least squares of every actor on the labels (each its own Adam and index draws);
     returns the last mean loss."""
-    obs_t, act_t = torch.as_tensor(obs), torch.as_tensor(actions)
     device = next(actors[0].parameters()).device
-    obs_t, act_t = obs_t.to(device), act_t.to(device)
+    obs_t, act_t = torch.as_tensor(obs, device=device), torch.as_tensor(actions, device=device)
     loss = torch.zeros(())
     for actor in actors:
         opt = torch.optim.Adam(actor.parameters(), lr=lr)
         for _ in range(steps):
-            idx = torch.randint(0, len(obs_t), (batch_size,), generator=generator)
-            loss = F.mse_loss(actor(obs_t[idx.to(device)]), act_t[idx.to(device)])
+            idx = torch.randint(0, len(obs_t), (batch_size,), generator=generator).to(device)
+            loss = F.mse_loss(actor(obs_t[idx]), act_t[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -163,9 +163,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
             obs, act = np.concatenate(labels_obs), np.concatenate(labels_act)
             loss = fit_actors(agent.actors, obs, act, im.fit_steps, im.fit_lr,
                               im.fit_batch_size, generator)
-            reasons: dict[str, int] = {}
-            for f in flights:
-                reasons[f["end_reason"]] = reasons.get(f["end_reason"], 0) + 1
+            reasons = dict(collections.Counter(f["end_reason"] for f in flights))
             row = {"round": k, "flown_by": "teacher" if k == 0 else "learner",
                    "episodes": count, "success_rate": float(np.mean([f["success"] for f in flights])),
                    "end_reasons": reasons, "labels": int(len(obs)), "fit_loss": loss,

@@ -113,9 +113,8 @@ class OffPolicyAgent:
     def teacher_tensors(self, teacher: dict[str, Any] | None) -> dict[str, Any] | None:
         if teacher is None:
             return None
-        return {"obs": torch.as_tensor(teacher["obs"], device=self.device),
-                "actions": torch.as_tensor(teacher["actions"], device=self.device),
-                "weight": float(teacher["weight"])}
+        arrays = self.batch_to_tensors({"obs": teacher["obs"], "actions": teacher["actions"]})
+        return {**arrays, "weight": float(teacher["weight"])}
 
     # --- acting ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -302,18 +301,28 @@ class TD3Agent(OffPolicyAgent):
         if self.n_critics > 1:
             metrics["losses/qf2_loss"] = losses[1]
         if self.num_updates % self.policy_delay == 0:
-            first = slice(0, 1)
-            action, actor_acts = self.actor_fn.forward(obs, self.train_dtype)
-            q_pi, critic_acts = self.critics_fn.forward(obs, action, first, self.train_dtype)
-            d_q = torch.full((1, 1), -1.0 / batch, device=self.device)
-            d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]
-            self.actor_fn.backward_weights(d_action, action, actor_acts)
-            self._clip([self.actor])
-            self.flat_actor_opt.step()
-            self.flat_critic_targets.lerp_from(self.flat_critics, self.cfg.tau)
-            self.flat_actor_target.lerp_from(self.flat_actor, self.cfg.tau)
+            q_pi = self._actor_step_fused(obs)
+            self._soft_update_fused()
             metrics["losses/actor_loss"] = -q_pi.mean()
         return metrics
+
+    @torch.no_grad()
+    def _actor_step_fused(self, obs: torch.Tensor) -> torch.Tensor:
+        """Actor step against critic 1 on the flat weights; returns Q_1(s, pi(s)) [1, B]."""
+        first = slice(0, 1)
+        action, actor_acts = self.actor_fn.forward(obs, self.train_dtype)
+        q_pi, critic_acts = self.critics_fn.forward(obs, action, first, self.train_dtype)
+        d_q = torch.full((1, 1), -1.0 / obs.shape[0], device=self.device)
+        d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]
+        self.actor_fn.backward_weights(d_action, action, actor_acts)
+        self._clip([self.actor])
+        self.flat_actor_opt.step()
+        return q_pi
+
+    @torch.no_grad()
+    def _soft_update_fused(self) -> None:
+        self.flat_critic_targets.lerp_from(self.flat_critics, self.cfg.tau)
+        self.flat_actor_target.lerp_from(self.flat_actor, self.cfg.tau)
 
     @torch.no_grad()
     def target_values(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
