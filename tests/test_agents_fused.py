@@ -42,12 +42,18 @@ def _assert_states_close(a, b, rtol=1e-4, atol=1e-6):
 @pytest.mark.parametrize("algo,max_grad_norm,hidden", [
     ("td3", 0.0, (32, 24, 16)), ("td3", 0.1, (32, 24, 16)), ("ddpg", 0.0, (32, 24, 16)),
     ("ddpg", 0.1, (32, 24, 16)), ("td3", 0.0, (16,)), ("td3", 0.0, (64, 64)),
+    ("td3", 0.0, ((16, 24), (40, 32, 8))),  # (critics, actor): an actor of its own widths
 ])
 def test_fused_update_equals_autograd_update(algo, max_grad_norm, hidden):
-    fused = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm,
-                                         hidden_sizes=hidden), seed=3)
-    plain = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm,
-                                         hidden_sizes=hidden, fused_update=False), seed=3)
+    actor_hidden = ()
+    if isinstance(hidden[0], tuple):
+        hidden, actor_hidden = hidden
+    fused = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm, hidden_sizes=hidden,
+                                         actor_hidden_sizes=actor_hidden), seed=3)
+    plain = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm, hidden_sizes=hidden,
+                                         actor_hidden_sizes=actor_hidden, fused_update=False), seed=3)
+    if actor_hidden:
+        assert [m.out_features for m in fused.actor.hidden] == list(actor_hidden)
     assert fused.fused and not plain.fused
     for batch in _batches(12):  # even: TD3's delayed actor step and Polyak included
         m_fused, m_plain = fused.update(batch), plain.update(batch)
@@ -115,8 +121,11 @@ def test_td3_bf16_target_within_one_percent_of_fp32():
     assert float((y_bf16 - y_fp32).abs().max() / y_fp32.abs().max()) < 1e-2
 
 
-def test_fused_policy_file_roundtrip(tmp_path):
-    agent = make_agent(OBS, ACT, _config("td3"), seed=0)
+@pytest.mark.parametrize("algo,actor_hidden", [("td3", ()), ("td3", (40, 40, 40)),
+                                               ("sd3", (40, 40, 40))])
+def test_fused_policy_file_roundtrip(tmp_path, algo, actor_hidden):
+    agent = make_agent(OBS, ACT, _config(algo, actor_hidden_sizes=actor_hidden,
+                                         num_noise_samples=4), seed=0)
     for batch in _batches(2):
         agent.update(batch)
     low, high = -np.ones(ACT), np.ones(ACT)

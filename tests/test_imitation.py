@@ -107,6 +107,26 @@ def test_fit_actors_reaches_a_linear_teacher():
         assert err < 0.05 * baseline
 
 
+def test_cosine_fit_ends_closer_than_a_constant_step():
+    """Same draws and steps on noisy labels: decaying the step size to 0 averages the label
+    noise out, holding a large one keeps chasing it (error measured against the clean
+    teacher; equal errors would mean the schedule was not applied)."""
+    rng = np.random.default_rng(2)
+    obs = rng.normal(size=(4000, 5)).astype(np.float32)
+    clean = np.tanh(np.sin(obs @ rng.normal(size=(5, 2)))).astype(np.float32)
+    actions = clean + rng.normal(scale=0.3, size=clean.shape).astype(np.float32)
+    cfg = config_from_dict({"agent": {"hidden_sizes": [32, 32]}}, "sd3")
+    errors = {}
+    for schedule in ("constant", "cosine"):
+        agent = make_agent(5, 2, cfg.agent, seed=0)
+        fit_actors(agent.actors[:1], obs, actions, 1500, 1e-2, 128,
+                   torch.Generator().manual_seed(0), schedule)
+        with torch.no_grad():
+            errors[schedule] = float(((agent.actors[0](torch.as_tensor(obs))
+                                       - torch.as_tensor(clean)) ** 2).mean())
+    assert errors["cosine"] < errors["constant"], errors
+
+
 def test_flight_seeds_are_disjoint_across_rounds_and_from_evaluation():
     seeds = [s for k in range(5) for s in flight_seeds(0, k, 200)]
     assert len(set(seeds)) == len(seeds)

@@ -98,20 +98,25 @@ def _fly_star(args):
 
 
 def fit_actors(actors: list[Actor], obs: np.ndarray, actions: np.ndarray, steps: int,
-               lr: float, batch_size: int, generator: torch.Generator) -> float:
-    """Least squares of every actor on the labels (each its own Adam and index draws);
-    returns the last mean loss."""
+               lr: float, batch_size: int, generator: torch.Generator,
+               schedule: str = "constant") -> float:
+    """Least squares of every actor on the labels (each its own Adam and index draws, the
+    step size constant or cosine-decayed to 0 over ``steps``); returns the last mean loss."""
     device = next(actors[0].parameters()).device
     obs_t, act_t = torch.as_tensor(obs, device=device), torch.as_tensor(actions, device=device)
     loss = torch.zeros(())
     for actor in actors:
         opt = torch.optim.Adam(actor.parameters(), lr=lr)
+        decay = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+                 if schedule == "cosine" else None)
         for _ in range(steps):
             idx = torch.randint(0, len(obs_t), (batch_size,), generator=generator).to(device)
             loss = F.mse_loss(actor(obs_t[idx]), act_t[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if decay is not None:
+                decay.step()
     return float(loss.detach())
 
 
@@ -138,7 +143,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
     im, run = cfg.imitation, cfg.run
     t0 = time.perf_counter()
     generator = torch.Generator().manual_seed(run.seed + 7)
-    hidden = tuple(cfg.agent.hidden_sizes)
+    hidden = cfg.agent.actor_widths
     teacher_settings = {"touchdown_speed": im.teacher_touchdown_speed}
     labels_obs: list[np.ndarray] = []
     labels_act: list[np.ndarray] = []
@@ -162,7 +167,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
                 env_steps += len(f["rewards"])
             obs, act = np.concatenate(labels_obs), np.concatenate(labels_act)
             loss = fit_actors(agent.actors, obs, act, im.fit_steps, im.fit_lr,
-                              im.fit_batch_size, generator)
+                              im.fit_batch_size, generator, im.fit_lr_schedule)
             reasons = dict(collections.Counter(f["end_reason"] for f in flights))
             row = {"round": k, "flown_by": "teacher" if k == 0 else "learner",
                    "episodes": count, "success_rate": float(np.mean([f["success"] for f in flights])),

@@ -61,6 +61,12 @@ class AgentConfig:
     hidden_sizes: tuple[int, ...] = _f(
         (256, 256), "Fujimoto et al. / SB3 TD3 width, enough for a 15-number observation",
         lo=1, hi=4096)
+    actor_hidden_sizes: tuple[int, ...] = _f(
+        (), "widths of the actors' hidden layers; empty = hidden_sizes (then hidden_sizes are "
+        "the critics' only). A cloned actor fits the teacher better wider (session 6, 109k labels, "
+        "30k cosine steps: held-out fit error 0.097 at 2x128, 0.078 at 2x256, 0.059 at 3x256) "
+        "while the critics, SD3's cost, stay narrow",
+        lo=1, hi=4096)
     tau: float = _f(0.005, "Polyak rate of TD3, SD3 and SB3", lo=0.0, hi=1.0)
     exploration_noise: float = _f(
         0.1, "Gaussian action noise std of TD3/SD3 (10% of the [-1, 1] range)", lo=0.0, hi=10.0)
@@ -103,6 +109,11 @@ class AgentConfig:
         "group; false = the plain autograd update (same arithmetic up to rounding)")
     max_grad_norm: float = _f(
         0.0, "gradient-norm clipping, 0 = off (none of DDPG/TD3/SD3 clip)", lo=0.0, hi=1e9)
+
+    @property
+    def actor_widths(self) -> tuple[int, ...]:
+        """The actors' hidden widths (``actor_hidden_sizes``, else ``hidden_sizes``)."""
+        return tuple(self.actor_hidden_sizes or self.hidden_sizes)
 
 
 @dataclass
@@ -169,6 +180,10 @@ class ImitationConfig:
     fit_steps: int = _f(10_000, "least-squares steps on all labels after each round",
                         lo=1, hi=10**9)
     fit_lr: float = _f(1e-3, "Adam step size of the fit", lo=1e-8, hi=1.0)
+    fit_lr_schedule: str = _f(
+        "constant", "'constant' = fit_lr throughout each refit; 'cosine' = fit_lr decayed to 0 "
+        "over each refit's fit_steps (session 6, 2x128 on 109k labels: held-out fit error "
+        "0.126 at 10k constant steps, 0.097 at 30k cosine)", choices=("constant", "cosine"))
     fit_batch_size: int = _f(256, "labels per fit step", lo=1, hi=65_536)
     workers: int = _f(2, "processes flying the teacher's landings (the solver is the cost)",
                       lo=1, hi=256)
@@ -200,6 +215,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         out["agent"]["hidden_sizes"] = list(self.agent.hidden_sizes)
+        out["agent"]["actor_hidden_sizes"] = list(self.agent.actor_hidden_sizes)
         return out
 
 
@@ -243,7 +259,7 @@ def _check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
             raise ValueError(f"{name} must be true or false, got {value!r}")
         return value
     if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)) or not value:
+        if not isinstance(value, (list, tuple)) or (not value and default):
             raise ValueError(f"{name} must be a non-empty list of integers {_allowed(f)}")
         lo, hi = m.get("lo"), m.get("hi")
         for v in value:

@@ -71,7 +71,7 @@ class OffPolicyAgent:
 
     # --- building blocks -------------------------------------------------------------------
     def _make_actor(self) -> Actor:
-        return Actor(self.obs_dim, self.act_dim, self.cfg.hidden_sizes).to(self.device)
+        return Actor(self.obs_dim, self.act_dim, self.cfg.actor_widths).to(self.device)
 
     def _make_critic(self) -> Critic:
         return Critic(self.obs_dim, self.act_dim, self.cfg.hidden_sizes).to(self.device)
@@ -244,7 +244,7 @@ class TD3Agent(OffPolicyAgent):
     def _setup_fused(self) -> None:
         """Re-home all weights into flat buffers (modules, state_dict keys and optimiser
         indices unchanged) and build the batched forward/backward functions on them."""
-        n_actor, n_critic = len(self.cfg.hidden_sizes), len(self.cfg.hidden_sizes) - 1
+        n_actor, n_critic = len(self.cfg.actor_widths), len(self.cfg.hidden_sizes) - 1
         self.flat_actor = FlatParams([self.actor])
         self.flat_actor_target = FlatParams([self.actor_target], with_grad=False)
         self.flat_critics = FlatParams(self.critics)

@@ -58,6 +58,7 @@ def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
         "obs_dim": agent.obs_dim,
         "act_dim": agent.act_dim,
         "hidden_sizes": list(agent.cfg.hidden_sizes),
+        "actor_hidden_sizes": list(agent.cfg.actor_widths),
         "action_low": np.asarray(action_low, dtype=float).tolist(),
         "action_high": np.asarray(action_high, dtype=float).tolist(),
         "env_id": env_id,
@@ -80,13 +81,14 @@ class LoadedPolicy:
         self.meta = meta
         self.algo = meta["algo"]
         self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
-        hidden = [int(h) for h in meta["hidden_sizes"]]
+        hidden = [int(h) for h in meta["hidden_sizes"]]  # the critics'
+        actor_hidden = [int(h) for h in meta.get("actor_hidden_sizes", hidden)]  # older files: same
         names = (("actor1", "actor2", "critic1", "critic2") if self.algo == "sd3"
                  else ("actor",))
         self.nets: dict[str, torch.nn.Module] = {}
         for name in names:
             cls = Actor if name.startswith("actor") else Critic
-            net = cls(self.obs_dim, self.act_dim, hidden)
+            net = cls(self.obs_dim, self.act_dim, actor_hidden if cls is Actor else hidden)
             prefix = f"{name}."
             net.load_state_dict({k[len(prefix):]: v for k, v in tensors.items()
                                  if k.startswith(prefix)})
