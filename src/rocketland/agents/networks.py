@@ -87,6 +87,33 @@ def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
 
 
 # ---------------------------------------------------------------------------------------
+# ReLU on bf16 through its bits
+
+def relu_(x: torch.Tensor) -> torch.Tensor:
+    """In-place ReLU. A bf16 tensor on the CPU goes through its int16 bits: the sign bit is
+    the int16 sign, so ``max(bits, 0)`` zeroes exactly the negative values (and -0.0). On
+    this CPU that is ~7x faster than bf16 ``relu_``, which widens every element to fp32 and
+    back (docs/agents.md, Speed item 10). Identical results except for NaN with the sign bit
+    set, which becomes 0 (``relu_`` keeps it NaN); NaN activations end training anyway."""
+    if x.dtype == torch.bfloat16 and x.device.type == "cpu":
+        x.view(torch.int16).clamp_min_(0)
+        return x
+    return x.relu_()
+
+
+def relu_backward(grad: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    """``threshold_backward(grad, act, 0)``: ``grad`` where the post-ReLU ``act`` > 0, else 0.
+    bf16 on the CPU through the int16 bits, as :func:`relu_`: ``act`` >= 0, so its bits
+    clamped to 1 are the 0/1 mask, and an integer product keeps or zeroes ``grad``'s bits
+    (~2x faster than bf16 ``threshold_backward``; identical except for NaN activations)."""
+    if (act.dtype == torch.bfloat16 and grad.dtype == torch.bfloat16
+            and act.device.type == "cpu"):
+        mask = act.view(torch.int16).clamp(max=1)
+        return grad.view(torch.int16).mul(mask).view(torch.bfloat16)
+    return torch.ops.aten.threshold_backward(grad, act, 0)
+
+
+# ---------------------------------------------------------------------------------------
 # fast target evaluation
 
 def _fused_linear_relu():
@@ -357,8 +384,8 @@ class StackedCritics:
         if low:
             # one batched product on the shared input, into a contiguous [n, B, H] (bf16 bmm
             # is ~30% slower on the strided view below; ~1.5x faster than a loop of addmm)
-            x = torch.baddbmm(b1.unsqueeze(1), obs_act.expand(n, B, obs_act.shape[1]),
-                              w1.transpose(1, 2)).relu_()
+            x = relu_(torch.baddbmm(b1.unsqueeze(1), obs_act.expand(n, B, obs_act.shape[1]),
+                                    w1.transpose(1, 2)))
         else:
             # the narrow first layer of all members as one 2-D product on [s, a]:
             # [B, n * H], viewed as [n, B, H] (strided; the fp32 bmm takes it as is)
@@ -366,8 +393,8 @@ class StackedCritics:
             x = x.relu_().view(B, n, width).transpose(0, 1)
         acts = [obs_act, x]
         for w_name, b_name in self.hidden:
-            x = torch.baddbmm(st(b_name)[members].unsqueeze(1), x,
-                              st(w_name)[members].transpose(1, 2)).relu_()
+            x = relu_(torch.baddbmm(st(b_name)[members].unsqueeze(1), x,
+                                    st(w_name)[members].transpose(1, 2)))
             acts.append(x)
         w_out, b_out = st("out.weight")[members], st("out.bias")[members]  # [n,1,H], [n,1]
         if low:  # bf16 matrix-vector products are slow, a one-column bmm is not
@@ -399,7 +426,7 @@ class StackedCritics:
         dx = dq.unsqueeze(2) * st("out.weight")  # [n, B, H]
         for layer in range(self.n_hidden - 1, -1, -1):
             w_name, b_name = self.hidden[layer]
-            dz = torch.ops.aten.threshold_backward(dx, acts[layer + 2], 0)
+            dz = relu_backward(dx, acts[layer + 2])
             if low:
                 gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer + 1]))
                 gr(b_name).copy_(dz.sum(1))
@@ -407,7 +434,7 @@ class StackedCritics:
                 torch.bmm(dz.transpose(1, 2), acts[layer + 1], out=gr(w_name))
                 torch.sum(dz, 1, out=gr(b_name))
             dx = torch.bmm(dz, st(w_name))
-        dz = torch.ops.aten.threshold_backward(dx, acts[1], 0)
+        dz = relu_backward(dx, acts[1])
         g_obs, g_act = gr("obs_in.weight"), gr("act_in.weight")
         obs_act, S = acts[0], g_obs.shape[2]
         if low:  # all members in one product on the shared input, split into the stored parts
@@ -431,10 +458,9 @@ class StackedCritics:
         st = self.p.cast(dtype)
         dx = dq.to(dtype).unsqueeze(2) * st("out.weight")[members]
         for layer in range(self.n_hidden - 1, -1, -1):
-            dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 2]),
-                                                   acts[layer + 2], 0)
+            dz = relu_backward(dx.expand_as(acts[layer + 2]), acts[layer + 2])
             dx = torch.bmm(dz, st(self.hidden[layer][0])[members])
-        dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[1]), acts[1], 0)
+        dz = relu_backward(dx.expand_as(acts[1]), acts[1])
         return torch.bmm(dz, st("act_in.weight")[members]).float()
 
 
@@ -453,7 +479,7 @@ class FlatActor:
         x = obs.to(dtype)
         acts = [x]
         for w_name, b_name in self.layers[:-1]:
-            x = torch.addmm(st(b_name)[0], x, st(w_name)[0].t()).relu_()
+            x = relu_(torch.addmm(st(b_name)[0], x, st(w_name)[0].t()))
             acts.append(x)
         action = torch.addmm(st("out.bias")[0], x, st("out.weight")[0].t())
         return action.float().tanh_(), acts
@@ -474,5 +500,4 @@ class FlatActor:
                 torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
                 torch.sum(dz, 0, out=gr(b_name)[0])
             if layer > 0:
-                dz = torch.ops.aten.threshold_backward(torch.mm(dz, st(w_name)[0]),
-                                                       acts[layer], 0)
+                dz = relu_backward(torch.mm(dz, st(w_name)[0]), acts[layer])
