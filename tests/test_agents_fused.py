@@ -188,15 +188,11 @@ def test_bf16_fused_gradients_match_fp32_autograd(algo):
 
 
 def test_bf16_relu_through_the_bits_equals_torch():
-    from rocketland.agents.networks import relu_, relu_backward
+    from rocketland.agents.networks import relu_
     g = torch.Generator().manual_seed(0)
     z = torch.randn(3, 64, 40, generator=g).to(torch.bfloat16)
     z.view(-1)[:6] = torch.tensor([0.0, -0.0, float("inf"), -float("inf"), 1e-40, -1e-40])
-    grad = torch.randn(3, 64, 40, generator=g).to(torch.bfloat16)
     act = relu_(z.clone())
     assert torch.equal(act, torch.relu(z)) and not torch.signbit(act).any()
-    assert torch.equal(relu_backward(grad, act), torch.ops.aten.threshold_backward(grad, act, 0))
-    wide = grad[:, :1].expand_as(act)  # broadcast gradients, as in the action backward
-    assert torch.equal(relu_backward(wide, act), torch.ops.aten.threshold_backward(wide, act, 0))
     z32 = z.float()
     assert torch.equal(relu_(z32.clone()), torch.relu(z32))  # fp32: torch's own

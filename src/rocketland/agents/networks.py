@@ -101,18 +101,6 @@ def relu_(x: torch.Tensor) -> torch.Tensor:
     return x.relu_()
 
 
-def relu_backward(grad: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-    """``threshold_backward(grad, act, 0)``: ``grad`` where the post-ReLU ``act`` > 0, else 0.
-    bf16 on the CPU through the int16 bits, as :func:`relu_`: ``act`` >= 0, so its bits
-    clamped to 1 are the 0/1 mask, and an integer product keeps or zeroes ``grad``'s bits
-    (~2x faster than bf16 ``threshold_backward``; identical except for NaN activations)."""
-    if (act.dtype == torch.bfloat16 and grad.dtype == torch.bfloat16
-            and act.device.type == "cpu"):
-        mask = act.view(torch.int16).clamp(max=1)
-        return grad.view(torch.int16).mul(mask).view(torch.bfloat16)
-    return torch.ops.aten.threshold_backward(grad, act, 0)
-
-
 # ---------------------------------------------------------------------------------------
 # fast target evaluation
 
@@ -426,7 +414,7 @@ class StackedCritics:
         dx = dq.unsqueeze(2) * st("out.weight")  # [n, B, H]
         for layer in range(self.n_hidden - 1, -1, -1):
             w_name, b_name = self.hidden[layer]
-            dz = relu_backward(dx, acts[layer + 2])
+            dz = torch.ops.aten.threshold_backward(dx, acts[layer + 2], 0)
             if low:
                 gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer + 1]))
                 gr(b_name).copy_(dz.sum(1))
@@ -434,7 +422,7 @@ class StackedCritics:
                 torch.bmm(dz.transpose(1, 2), acts[layer + 1], out=gr(w_name))
                 torch.sum(dz, 1, out=gr(b_name))
             dx = torch.bmm(dz, st(w_name))
-        dz = relu_backward(dx, acts[1])
+        dz = torch.ops.aten.threshold_backward(dx, acts[1], 0)
         g_obs, g_act = gr("obs_in.weight"), gr("act_in.weight")
         obs_act, S = acts[0], g_obs.shape[2]
         if low:  # all members in one product on the shared input, split into the stored parts
@@ -458,9 +446,9 @@ class StackedCritics:
         st = self.p.cast(dtype)
         dx = dq.to(dtype).unsqueeze(2) * st("out.weight")[members]
         for layer in range(self.n_hidden - 1, -1, -1):
-            dz = relu_backward(dx.expand_as(acts[layer + 2]), acts[layer + 2])
+            dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 2]), acts[layer + 2], 0)
             dx = torch.bmm(dz, st(self.hidden[layer][0])[members])
-        dz = relu_backward(dx.expand_as(acts[1]), acts[1])
+        dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[1]), acts[1], 0)
         return torch.bmm(dz, st("act_in.weight")[members]).float()
 
 
@@ -500,4 +488,4 @@ class FlatActor:
                 torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
                 torch.sum(dz, 0, out=gr(b_name)[0])
             if layer > 0:
-                dz = relu_backward(torch.mm(dz, st(w_name)[0]), acts[layer])
+                dz = torch.ops.aten.threshold_backward(torch.mm(dz, st(w_name)[0]), acts[layer], 0)
