@@ -177,3 +177,27 @@ def test_teacher_touchdown_speed_reaches_the_teacher():
         assert flight["terminated"][-1] == 1.0 and not flight["terminated"][:-1].any()
         speeds[aim] = -float(flight["next_obs"][-1, 22]) * FINE_VELOCITY_SCALE[1]
     assert abs(speeds[0.5] - 0.5) < 0.25 and abs(speeds[1.0] - 1.0) < 0.25, speeds
+
+
+def test_teacher_thrust_reserve_reaches_the_teacher():
+    """A teacher planning with less of Tmax brakes earlier: slower at 400 m and at 200 m on
+    the same start, and still lands (the setting must reach its planner: equal speeds fail)."""
+    from rocketland.envs.task import POSITION_SCALE, VELOCITY_SCALE
+    from rocketland.imitation import fly_labelled
+
+    speeds = {}
+    for reserve in (0.05, 0.15):
+        flight = fly_labelled("rocketland/RocketLanding-v0", {"observation": "extended"}, 11,
+                              None, (16, 16), {"thrust_reserve": reserve})
+        assert flight["success"]
+        altitude = flight["obs"][:, 1] * POSITION_SCALE[1]
+        vy = flight["obs"][:, 4] * VELOCITY_SCALE[1]
+        speeds[reserve] = [float(vy[np.argmax(altitude < h)]) for h in (400.0, 200.0)]
+    assert all(late > early for late, early in zip(speeds[0.15], speeds[0.05], strict=True)), speeds
+
+
+def test_teacher_thrust_reserve_is_validated():
+    cfg = config_from_dict({"imitation": {"teacher": "gfold", "teacher_thrust_reserve": 0.2}}, "sd3")
+    assert cfg.imitation.teacher_thrust_reserve == 0.2
+    with pytest.raises(ValueError, match="imitation.teacher_thrust_reserve"):
+        config_from_dict({"imitation": {"teacher_thrust_reserve": 0.9}}, "sd3")

@@ -144,7 +144,8 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
     t0 = time.perf_counter()
     generator = torch.Generator().manual_seed(run.seed + 7)
     hidden = cfg.agent.actor_widths
-    teacher_settings = {"touchdown_speed": im.teacher_touchdown_speed}
+    teacher_settings = {"touchdown_speed": im.teacher_touchdown_speed,
+                        "thrust_reserve": im.teacher_thrust_reserve}
     labels_obs: list[np.ndarray] = []
     labels_act: list[np.ndarray] = []
     rounds: list[dict[str, Any]] = []

@@ -169,6 +169,11 @@ class ImitationConfig:
         "measured (session 5, 100 cases): a clone of the 1.0 m/s teacher landed 76 % under C1, "
         "one of a 0.5 m/s teacher 26 % (more of its touchdowns above C1's 2 m/s)",
         lo=0.1, hi=2.0)
+    teacher_thrust_reserve: float = _f(
+        0.05, "the teacher's planner plans with Tmax (1 - reserve), the controller's default "
+        "0.05 (guidance ControllerSettings.thrust_reserve); a larger reserve starts the final "
+        "burn earlier, leaving a learner that ignites late the margin to brake (session 6: the "
+        "shipped SD3 policy's crashes all start that burn too low)", lo=0.0, hi=0.5)
     teacher_episodes: int = _f(60, "landings flown by the teacher first (~1.6 s each on one "
                                "core; 60 give ~15k labelled steps)", lo=1, hi=100_000)
     dagger_rounds: int = _f(6, "rounds in which the learner flies and the teacher labels; "
