@@ -6,7 +6,11 @@ ms per update and shares. The phased sequence is checked against ``agent.update`
 agent from the same state and batches (identical weights at the end), so the table cannot
 drift from the real update::
 
-    python benchmarks/td3_update_phases.py [--updates 300] [--threads 1]
+    python benchmarks/td3_update_phases.py [--updates 300] [--threads 1] [--torch-relu]
+
+``--torch-relu`` runs the same update with torch's own bf16 ``relu_`` instead of
+``networks.relu_`` (the int16 one): run it both ways, interleaved, to see what that buys
+(docs/agents.md, Speed item 10).
 """
 
 from __future__ import annotations
@@ -67,7 +71,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--updates", type=int, default=300)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--torch-relu", action="store_true",
+                        help="torch's bf16 relu_ instead of networks.relu_ (int16 bits)")
     args = parser.parse_args()
+    if args.torch_relu:
+        import rocketland.agents.networks as networks
+        networks.relu_ = lambda x: x.relu_()
     torch.set_num_threads(args.threads)
     cfg = AgentConfig(algo="td3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH))
     agent, twin = make_agent(OBS, ACT, cfg, seed=0), make_agent(OBS, ACT, cfg, seed=0)
@@ -87,7 +96,8 @@ def main() -> None:
     ours, ref = agent.state_tensors(), twin.state_tensors()
     same = all(torch.equal(ours[k], ref[k]) for k in ref)
     total = sum(times.values())
-    print(f"TD3 {str(agent.train_dtype)[6:]} update, 2x{WIDTH}, batch {BATCH}, {args.threads} thread(s), "
+    relu = "torch relu_" if args.torch_relu else "int16 relu_"
+    print(f"TD3 {str(agent.train_dtype)[6:]} update ({relu}), 2x{WIDTH}, batch {BATCH}, {args.threads} thread(s), "
           f"{args.updates} updates, load {os.getloadavg()[0]:.2f}")
     print(f"{'phase':34s} {'ms/update':>10s} {'share':>7s}")
     for name, seconds in times.items():
