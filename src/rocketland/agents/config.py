@@ -62,8 +62,8 @@ class AgentConfig:
         (256, 256), "Fujimoto et al. / SB3 TD3 width, enough for a 15-number observation",
         lo=1, hi=4096)
     actor_hidden_sizes: tuple[int, ...] = _f(
-        (), "widths of the actors' hidden layers; empty = hidden_sizes (then hidden_sizes are "
-        "the critics' only). A cloned actor fits the teacher better wider (session 6, 109k labels, "
+        (), "widths of the actors' hidden layers; empty = hidden_sizes; when set, "
+        "hidden_sizes apply to the critics only. A cloned actor fits the teacher better wider (session 6, 109k labels, "
         "30k cosine steps: held-out fit error 0.097 at 2x128, 0.078 at 2x256, 0.059 at 3x256) "
         "while the critics, SD3's cost, stay narrow",
         lo=1, hi=4096)
