@@ -39,15 +39,12 @@ def _assert_states_close(a, b, rtol=1e-4, atol=1e-6):
                                    msg=key)
 
 
-@pytest.mark.parametrize("algo,max_grad_norm,hidden", [
-    ("td3", 0.0, (32, 24, 16)), ("td3", 0.1, (32, 24, 16)), ("ddpg", 0.0, (32, 24, 16)),
-    ("ddpg", 0.1, (32, 24, 16)), ("td3", 0.0, (16,)), ("td3", 0.0, (64, 64)),
-    ("td3", 0.0, ((16, 24), (40, 32, 8))),  # (critics, actor): an actor of its own widths
+@pytest.mark.parametrize("algo,max_grad_norm,hidden,actor_hidden", [
+    ("td3", 0.0, (32, 24, 16), ()), ("td3", 0.1, (32, 24, 16), ()), ("ddpg", 0.0, (32, 24, 16), ()),
+    ("ddpg", 0.1, (32, 24, 16), ()), ("td3", 0.0, (16,), ()), ("td3", 0.0, (64, 64), ()),
+    ("td3", 0.0, (16, 24), (40, 32, 8)),  # an actor of its own widths
 ])
-def test_fused_update_equals_autograd_update(algo, max_grad_norm, hidden):
-    actor_hidden = ()
-    if isinstance(hidden[0], tuple):
-        hidden, actor_hidden = hidden
+def test_fused_update_equals_autograd_update(algo, max_grad_norm, hidden, actor_hidden):
     fused = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm, hidden_sizes=hidden,
                                          actor_hidden_sizes=actor_hidden), seed=3)
     plain = make_agent(OBS, ACT, _config(algo, max_grad_norm=max_grad_norm, hidden_sizes=hidden,

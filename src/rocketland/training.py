@@ -319,10 +319,11 @@ def warm_start(agent: OffPolicyAgent, path: str | Path, cfg: TrainConfig) -> dic
     meta_path = Path(path)
     policy = load_policy(meta_path)  # clear errors for missing or corrupt files
     meta = policy.meta
-    mismatch = {key: (meta.get(key), want) for key, want in (
+    have = {**meta, "actor_hidden_sizes": policy.actor_hidden_sizes}  # older files: none stored
+    mismatch = {key: (have.get(key), want) for key, want in (
         ("algo", cfg.agent.algo), ("obs_dim", agent.obs_dim), ("act_dim", agent.act_dim),
         ("hidden_sizes", list(cfg.agent.hidden_sizes)),
-        ("actor_hidden_sizes", list(cfg.agent.actor_widths))) if meta.get(key, meta.get("hidden_sizes")) != want}
+        ("actor_hidden_sizes", list(cfg.agent.actor_widths))) if have.get(key) != want}
     if mismatch:
         raise ValueError(f"run.init_policy {path}: does not fit this run (file, run): {mismatch}")
     loaded = agent.load_policy_weights(policy.nets)

@@ -219,8 +219,9 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
-        out["agent"]["hidden_sizes"] = list(self.agent.hidden_sizes)
-        out["agent"]["actor_hidden_sizes"] = list(self.agent.actor_hidden_sizes)
+        for section in ("agent", "run", "imitation"):  # tuples as JSON/TOML lists
+            out[section] = {k: list(v) if isinstance(v, tuple) else v
+                            for k, v in out[section].items()}
         return out
 
 

@@ -133,7 +133,7 @@ def _linear_relu(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Ten
     big = x.shape[0] * w.shape[0] >= _FUSED_MIN_ELEMENTS
     if _FUSED is not None and big and x.device.type == "cpu" and x.dtype == torch.bfloat16:
         return _FUSED(x, w, b, "relu", [], "")
-    return F.relu_(F.linear(x, w, b))
+    return relu_(F.linear(x, w, b))
 
 
 @torch.no_grad()

@@ -83,6 +83,7 @@ class LoadedPolicy:
         self.obs_dim, self.act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
         hidden = [int(h) for h in meta["hidden_sizes"]]  # the critics'
         actor_hidden = [int(h) for h in meta.get("actor_hidden_sizes", hidden)]  # older files: same
+        self.actor_hidden_sizes = actor_hidden
         names = (("actor1", "actor2", "critic1", "critic2") if self.algo == "sd3"
                  else ("actor",))
         self.nets: dict[str, torch.nn.Module] = {}
