@@ -210,6 +210,17 @@ def test_sd3_acts_with_the_pair_its_critic_prefers():
     chosen = agent.act_tensor(obs)
     assert torch.equal(chosen[prefer_1], a1[prefer_1])
     assert torch.equal(chosen[~prefer_1], a2[~prefer_1])
+    assert prefer_1.any() and not prefer_1.all()  # both branches were exercised
+
+
+def test_sd3_first_actor_selection_acts_with_actor_1_alone():
+    config = AgentConfig(algo="sd3", hidden_sizes=(16, 16), action_selection="first_actor")
+    agent = make_agent(OBS, ACT, config, seed=0)
+    obs = torch.randn(32, OBS)
+    assert torch.equal(agent.act_tensor(obs), agent.actors[0](obs))
+    assert not torch.equal(agent.actors[0](obs), agent.actors[1](obs))  # a real choice
+    with pytest.raises(ValueError, match=r"agent\.action_selection"):
+        config_from_dict({"agent": {"action_selection": "random"}})
 
 
 # --- config ------------------------------------------------------------------------------
@@ -256,3 +267,35 @@ def test_policy_file_roundtrip(tmp_path, algo):
     (tmp_path / "policy.safetensors").write_bytes(b"\x00" * 12)
     with pytest.raises(ValueError, match="safetensors"):
         load_policy(tmp_path)
+
+
+def test_policy_file_keeps_the_sd3_action_selection(tmp_path):
+    """A first_actor policy acts with actor 1 after loading; a file written before the
+    field existed acts with SD3's own rule; an unknown rule is refused by name."""
+    import json
+
+    config = AgentConfig(algo="sd3", hidden_sizes=(16, 8), action_selection="first_actor")
+    agent = make_agent(OBS, ACT, config, seed=0)
+    with torch.no_grad():
+        agent.critics[1].out.bias += 1e3  # SD3's rule then always keeps actor 2's proposal
+    low, high = -np.ones(ACT), np.ones(ACT)
+    path = save_policy(agent, tmp_path, env_id="X-v0", env_kwargs={}, action_low=low,
+                       action_high=high)
+    obs = np.random.default_rng(0).normal(size=(64, OBS)).astype(np.float32)
+    first = agent.actors[0](torch.as_tensor(obs)).detach().numpy()
+    np.testing.assert_allclose(load_policy(path)(obs), first, rtol=1e-6, atol=1e-6)
+    meta = json.loads(path.read_text())
+    assert meta["action_selection"] == "first_actor"
+    del meta["action_selection"]  # an older file
+    path.write_text(json.dumps(meta))
+    old = load_policy(path)
+    assert old.action_selection == "higher_critic"
+    agent.cfg = dataclasses.replace(config, action_selection="higher_critic")
+    np.testing.assert_allclose(old(obs), agent.act(obs), rtol=1e-6, atol=1e-6)
+    second = agent.actors[1](torch.as_tensor(obs)).detach().numpy()
+    np.testing.assert_allclose(old(obs), second, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(second, first)
+    meta["action_selection"] = "vote"
+    path.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="action_selection"):
+        load_policy(path)

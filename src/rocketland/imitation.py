@@ -41,6 +41,7 @@ from rocketland.agents.networks import Actor
 
 TEACHER_ENV_PREFIX = "rocketland/"
 ROUND_SEED_STRIDE = 100_003  # flight seeds of round k: base + k * stride + i
+NOISE_STREAM = 7  # a flight's action noise: its own generator, seeded (flight seed, this)
 
 
 def flight_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
@@ -51,10 +52,14 @@ def flight_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
 
 def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
                  actor_state: dict[str, torch.Tensor] | None,
-                 hidden_sizes: tuple[int, ...], teacher_settings: dict[str, Any]) -> dict[str, Any]:
+                 hidden_sizes: tuple[int, ...], teacher_settings: dict[str, Any],
+                 action_noise: float = 0.0) -> dict[str, Any]:
     """One landing: the learner flies if ``actor_state`` is given, else the teacher; the
-    teacher labels every state either way. Returns the transitions (the executed action in
-    ``actions``, the teacher's in ``teacher_actions``), ``success`` and ``end_reason``."""
+    teacher labels every state either way. ``action_noise`` > 0 adds Gaussian noise of that
+    standard deviation to every executed action (clipped to [-1, 1]; seeded by ``seed``), so
+    that the labels include the way back from small errors (DART, Laskey et al. 2017).
+    Returns the transitions (the executed action in ``actions``, the teacher's in
+    ``teacher_actions``), ``success`` and ``end_reason``."""
     import gymnasium as gym
 
     import rocketland.envs  # noqa: F401  (registers the env in a spawned worker)
@@ -68,6 +73,7 @@ def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
     if actor_state is not None:
         actor = Actor(obs_dim, act_dim, hidden_sizes)
         actor.load_state_dict(actor_state)
+    noise_rng = np.random.default_rng([seed, NOISE_STREAM])
     obs, info = env.reset(seed=seed)
     teacher.reset(info["state"])
     rows: dict[str, list] = {k: [] for k in ("obs", "actions", "teacher_actions", "rewards",
@@ -80,6 +86,9 @@ def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
         else:
             with torch.no_grad():
                 action = actor(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
+        if action_noise > 0.0:
+            action = np.clip(action + action_noise * noise_rng.standard_normal(act_dim),
+                             -1.0, 1.0).astype(np.float32)
         next_obs, reward, terminated, truncated, info = env.step(action)
         for key, value in (("obs", obs), ("actions", action), ("teacher_actions", label),
                            ("rewards", reward), ("next_obs", next_obs),
@@ -158,7 +167,8 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
             if k > 0:
                 learner = {n: t.detach().cpu().clone() for n, t in agent.actors[0].state_dict().items()}
                 count = im.dagger_episodes
-            jobs = [(run.env_id, cfg.env_kwargs, s, learner, hidden, teacher_settings)
+            jobs = [(run.env_id, cfg.env_kwargs, s, learner, hidden, teacher_settings,
+                     im.flight_action_noise)
                     for s in flight_seeds(run.seed, k, count)]
             flights = pool.map(_fly_star, jobs)
             for f in flights:

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 ALGOS = ("ddpg", "td3", "sd3")
+SD3_ACTION_SELECTIONS = ("higher_critic", "first_actor")
 PRESETS = ("paper", "sb3")
 
 
@@ -84,6 +85,14 @@ class AgentConfig:
         0.05, "SD3 softmax inverse temperature; authors used 0.001-500 by reward scale, 0.05 "
         "for BipedalWalker/Hopper/Humanoid", lo=0.0, hi=math.inf)
     num_noise_samples: int = _f(50, "SD3 K, the authors' default", lo=1, hi=10_000)
+    action_selection: str = _f(
+        "higher_critic", "SD3: how the deterministic policy (and the noisy behaviour policy in "
+        "training) picks its action: 'higher_critic' = the authors' rule, each actor proposes and "
+        "the proposal its own critic values higher is kept, per state; 'first_actor' = actor 1 "
+        "alone (both pairs still train as SD3). Measured (session 7, the same cloned pair, 100 "
+        "cases x 2 seeds): 'higher_critic' 182/200 C1, 'first_actor' 196/200: switching actors "
+        "state by state flies a mixture neither actor was taught on (DAgger flies actor 1)",
+        choices=SD3_ACTION_SELECTIONS)
     importance_sampling: bool = _f(
         False, "SD3: divide softmax weights by the noise density; authors' default is off")
     batched_pair_targets: bool = _f(
@@ -182,6 +191,11 @@ class ImitationConfig:
                             lo=0, hi=1000)
     dagger_episodes: int = _f(40, "landings flown by the learner per DAgger round", lo=1,
                               hi=100_000)
+    flight_action_noise: float = _f(
+        0.0, "std of Gaussian noise added to the executed action (in [-1, 1] units) of every "
+        "labelled flight, the teacher's and the learner's (DART, Laskey et al. 2017): the teacher "
+        "then also labels the way back from errors of about the learner's size; 0 = none",
+        lo=0.0, hi=1.0)
     fit_steps: int = _f(10_000, "least-squares steps on all labels after each round",
                         lo=1, hi=10**9)
     fit_lr: float = _f(1e-3, "Adam step size of the fit", lo=1e-8, hi=1.0)

@@ -16,6 +16,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
+from rocketland.agents.config import SD3_ACTION_SELECTIONS
 from rocketland.agents.core import OffPolicyAgent, sd3_select_action
 from rocketland.agents.networks import Actor, Critic
 from rocketland.io import atomic_write_bytes
@@ -41,6 +42,10 @@ def load_safetensors(path: Path) -> dict[str, torch.Tensor]:
                          f"(truncated or corrupted?): {exc}") from exc
 
 
+SELECTION_RULES = {"higher_critic": "actor of the pair whose own critic values its action higher",
+                   "first_actor": "actor 1 alone"}
+
+
 def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
                 env_kwargs: dict[str, Any], action_low: np.ndarray,
                 action_high: np.ndarray, training: dict[str, Any] | None = None,
@@ -64,9 +69,10 @@ def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
         "weights": f"{stem}.safetensors",
-        "selection_rule": ("actor of the pair whose own critic values its action higher"
-                           if agent.algo == "sd3" else "single actor"),
+        "selection_rule": SELECTION_RULES[agent.cfg.action_selection] if agent.algo == "sd3" else "single actor",
     }
+    if agent.algo == "sd3":
+        meta["action_selection"] = agent.cfg.action_selection
     if training is not None:
         meta["training"] = training
     path = run_dir / f"{stem}.json"
@@ -95,6 +101,11 @@ class LoadedPolicy:
                                  if k.startswith(prefix)})
             net.eval().requires_grad_(False)
             self.nets[name] = net
+        # files from before agent.action_selection used SD3's own rule
+        self.action_selection = str(meta.get("action_selection", "higher_critic"))
+        if self.algo == "sd3" and self.action_selection not in SD3_ACTION_SELECTIONS:
+            raise ValueError(f"action_selection must be one of {SD3_ACTION_SELECTIONS}, "
+                             f"got {self.action_selection!r}")
         self.low = np.asarray(meta["action_low"], dtype=np.float32)
         self.high = np.asarray(meta["action_high"], dtype=np.float32)
         self.env_id, self.env_kwargs = meta.get("env_id"), meta.get("env_kwargs", {})
@@ -104,7 +115,8 @@ class LoadedPolicy:
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim))
         if self.algo == "sd3":
             action = sd3_select_action([self.nets["actor1"], self.nets["actor2"]],
-                                       [self.nets["critic1"], self.nets["critic2"]], obs_t)
+                                       [self.nets["critic1"], self.nets["critic2"]], obs_t,
+                                       self.action_selection)
         else:
             action = self.nets["actor"](obs_t)
         return action.numpy()
