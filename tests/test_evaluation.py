@@ -122,3 +122,27 @@ def test_a_trained_policy_file_goes_through_evaluate(tmp_path, capsys):
     assert entry["env_kwargs"] == {"observation": "paper"}  # scoring kwargs dropped
     assert len(entry["episodes"]) == 2
     assert "td3" in capsys.readouterr().out
+
+
+def test_fig3_reads_the_dagger_rounds_beside_a_training_log(tmp_path):
+    """Fig. 3's imitation panel: the learner's rounds come from the policy file next to the
+    log (teacher round left out); a log without one gives None and the one-panel figure."""
+    from rocketland.plots import imitation_rounds, plot_training_curves
+
+    log = tmp_path / "sd3_progress.csv"
+    log.write_text("episode,global_step,episodic_return,episodic_length,success_rate\n"
+                   + "".join(f"{i},{10 * i},{i * 1.5},10,0.5\n" for i in range(1, 61)))
+    assert imitation_rounds(log) is None
+    rounds = [{"round": 0, "flown_by": "teacher", "success_rate": 0.9},
+              {"round": 1, "flown_by": "learner", "success_rate": 0.25},
+              {"round": 2, "flown_by": "learner", "success_rate": 0.75}]
+    (tmp_path / "sd3.json").write_text(json.dumps({"training": {"imitation": {"rounds": rounds}}}))
+    np.testing.assert_allclose(imitation_rounds(log), [25.0, 75.0])
+    (tmp_path / "sd3.json").write_text("{not json")
+    assert imitation_rounds(log) is None  # a broken file costs the panel, not the figure
+    for name in ("one.png", "two.png"):
+        if name == "two.png":
+            (tmp_path / "sd3.json").write_text(json.dumps({"training": {"imitation": {"rounds": rounds}}}))
+        out = plot_training_curves({"sd3": [log]}, tmp_path / name)
+        assert out is not None and out.stat().st_size > 0
+    assert (tmp_path / "two.png").stat().st_size > (tmp_path / "one.png").stat().st_size

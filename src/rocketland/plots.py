@@ -149,11 +149,38 @@ def read_training_log(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
+def imitation_rounds(log_path: Path) -> np.ndarray | None:
+    """Learner C1 rate (%) in each DAgger round of the run that wrote ``log_path``, from the
+    policy file beside it (``NAME_progress.csv`` -> ``NAME.json``, a run's ``metrics.csv`` ->
+    ``policy.json``; its ``training.imitation.rounds``); None without an imitation phase."""
+    import json
+
+    log_path = Path(log_path)
+    if log_path.name == "metrics.csv":
+        meta = log_path.with_name("policy.json")
+    else:
+        meta = log_path.with_name(log_path.name.replace("_progress", "")).with_suffix(".json")
+    try:
+        rounds = json.loads(meta.read_text())["training"]["imitation"]["rounds"]
+        rates = [100.0 * float(r["success_rate"]) for r in rounds if r.get("flown_by") == "learner"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return np.asarray(rates) if rates else None
+
+
 def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "episode",
                          y_key: str = "episodic_return", window: int = 50) -> Path | None:
     """Fig. 3: episodic return against episodes, one line per algorithm (mean of its seeds,
-    shaded min-max across seeds), smoothed with a moving average of ``window`` episodes."""
-    fig, ax = _figure(figsize=(7, 4))
+    shaded min-max across seeds), smoothed with a moving average of ``window`` episodes. Runs
+    that imitated a teacher first get a left panel: the learner's C1 rate in each DAgger round
+    (mean of the seeds), the part of training the return curve does not show."""
+    dagger = {algo: [r for r in map(imitation_rounds, files) if r is not None]
+              for algo, files in logs.items()}
+    dagger = {algo: runs for algo, runs in dagger.items() if runs}
+    if dagger:
+        fig, (ax_im, ax) = _figure(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [2, 3]})
+    else:
+        fig, ax = _figure(figsize=(7, 4))
     drawn = False
     for algo, files in logs.items():
         curves = []
@@ -175,13 +202,24 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
         line, = ax.plot(grid, stacked.mean(axis=0), label=f"{algo} ({len(curves)} seed{'s' * (len(curves) > 1)})")
         if len(curves) > 1:
             ax.fill_between(grid, stacked.min(axis=0), stacked.max(axis=0), color=line.get_color(), alpha=0.2)
+        if algo in dagger:
+            n = min(len(r) for r in dagger[algo])
+            rates = np.mean([r[:n] for r in dagger[algo]], axis=0)
+            ax_im.plot(np.arange(1, n + 1), rates, marker="o", color=line.get_color(), label=algo)
         drawn = True
     if not drawn:
         import matplotlib.pyplot as plt
 
         plt.close(fig)
         return None
-    ax.set_xlabel(x_key.replace("_", " "))
+    if dagger:
+        ax_im.set_xlabel("DAgger round")
+        ax_im.set_ylabel("learner's landings meeting C1 (%)")
+        ax_im.set_ylim(-2, 102)
+        ax_im.grid(alpha=0.3)
+        ax_im.legend()
+        ax_im.set_title("imitation of the guidance baseline")
+    ax.set_xlabel(x_key.replace("_", " ") + (" (RL phase)" if dagger else ""))
     ax.set_ylabel("episodic return")
     ax.grid(alpha=0.3)
     ax.legend()
