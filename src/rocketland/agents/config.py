@@ -186,7 +186,7 @@ class ImitationConfig:
     teacher_episodes: int = _f(60, "landings flown by the teacher first (~1.6 s each on one "
                                "core; 60 give ~15k labelled steps)", lo=1, hi=100_000)
     dagger_rounds: int = _f(6, "rounds in which the learner flies and the teacher labels; "
-                            "measured (session 5, shipped runs use 8): the learner's own "
+                            "measured (session 5; the session-7 shipped runs use 12): the learner's own "
                             "landings met C1 in 0-8 % of rounds 1-2 and 65-88 % from round 5 on",
                             lo=0, hi=1000)
     dagger_episodes: int = _f(40, "landings flown by the learner per DAgger round", lo=1,
