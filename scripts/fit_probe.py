@@ -13,10 +13,10 @@ import argparse
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from rocketland.agents.networks import Actor
 from rocketland.envs.task import POSITION_SCALE
+from rocketland.imitation import fit_actors
 
 BANDS_M = ((0, 10), (10, 50), (50, 200), (200, 1000), (1000, 3000))
 
@@ -35,20 +35,11 @@ def main() -> None:
     obs, act = data["teacher_obs"], data["teacher_actions"]
     perm = np.random.default_rng(args.seed).permutation(len(obs))
     held, train = perm[: len(obs) // 10], perm[len(obs) // 10:]
-    obs_t, act_t = torch.as_tensor(obs[train]), torch.as_tensor(act[train])
     torch.manual_seed(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
     actor = Actor(obs.shape[1], act.shape[1], args.hidden)
-    opt = torch.optim.Adam(actor.parameters(), lr=args.lr)
-    decay = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps) if args.cosine else None
-    for _ in range(args.steps):
-        idx = torch.randint(0, len(obs_t), (256,), generator=gen)
-        loss = F.mse_loss(actor(obs_t[idx]), act_t[idx])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if decay is not None:
-            decay.step()
+    fit_actors([actor], obs[train], act[train], args.steps, args.lr, 256, gen,
+               "cosine" if args.cosine else "constant")  # the DAgger phase's own refit
     with torch.no_grad():
         err = (actor(torch.as_tensor(obs[held])) - torch.as_tensor(act[held])).numpy() ** 2
     altitude = obs[held, 1] * POSITION_SCALE[1]

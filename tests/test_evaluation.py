@@ -140,9 +140,9 @@ def test_fig3_reads_the_dagger_rounds_beside_a_training_log(tmp_path):
     np.testing.assert_allclose(imitation_rounds(log), [25.0, 75.0])
     (tmp_path / "sd3.json").write_text("{not json")
     assert imitation_rounds(log) is None  # a broken file costs the panel, not the figure
-    for name in ("one.png", "two.png"):
-        if name == "two.png":
-            (tmp_path / "sd3.json").write_text(json.dumps({"training": {"imitation": {"rounds": rounds}}}))
-        out = plot_training_curves({"sd3": [log]}, tmp_path / name)
+    one = plot_training_curves({"sd3": [log]}, tmp_path / "one.png")
+    (tmp_path / "sd3.json").write_text(json.dumps({"training": {"imitation": {"rounds": rounds}}}))
+    two = plot_training_curves({"sd3": [log]}, tmp_path / "two.png")
+    for out in (one, two):
         assert out is not None and out.stat().st_size > 0
     assert (tmp_path / "two.png").stat().st_size > (tmp_path / "one.png").stat().st_size

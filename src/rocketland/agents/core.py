@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rocketland.agents.config import SD3_ACTION_SELECTIONS, AgentConfig
+from rocketland.agents.config import AgentConfig
 from rocketland.agents.networks import (
     Actor,
     Critic,
@@ -513,10 +513,8 @@ def sd3_select_action(actors, critics, obs: torch.Tensor,
                       rule: str = "higher_critic") -> torch.Tensor:
     """SD3's acting rule: a_i = actor_i(s); take a_1 where Q_1(s, a_1) >= Q_2(s, a_2).
     ``rule = "first_actor"``: a_1 everywhere (``AgentConfig.action_selection``)."""
-    if rule == "first_actor":
+    if rule == "first_actor":  # the rule is validated where it is read (config, policy file)
         return actors[0](obs)
-    if rule != "higher_critic":
-        raise ValueError(f"action_selection must be one of {SD3_ACTION_SELECTIONS}, got {rule!r}")
     a1, a2 = actors[0](obs), actors[1](obs)
     q1, q2 = critics[0](obs, a1), critics[1](obs, a2)
     return torch.where((q1 >= q2).unsqueeze(-1), a1, a2)
