@@ -51,17 +51,22 @@ def phased_update(agent, buf: ReplayBuffer, rng: np.random.Generator, times: dic
     tick("replay sample + batch_to_tensors")
     obs, actions, n = b["obs"], b["actions"], b["obs"].shape[0]
     agent.num_updates += 1
-    target = agent._target_fused(b)
-    tick("target (target actor + critics)")
-    q, acts = agent.critics_fn.forward(obs, actions, dtype=agent.train_dtype)
-    tick("critics forward")
+    actor_step = agent.num_updates % agent.policy_delay == 0
+    if agent.joint:  # bf16 throughout: online and target networks in one pass
+        target, q, acts, pi = agent._joint_forward(b, actor_step)
+        tick("target + critics forward (joint)" + (", + pi(s)" if actor_step else ""))
+    else:
+        target, pi = agent._target_fused(b), None
+        tick("target (target actor + critics)")
+        q, acts = agent.critics_fn.forward(obs, actions, dtype=agent.train_dtype)
+        tick("critics forward")
     agent.critics_fn.backward_weights((q - target) * (2.0 / n), acts)
     tick("critics backward")
     agent._clip(agent.critics)
     agent.flat_critic_opt.step()
     tick("critic Adam")
-    if agent.num_updates % agent.policy_delay == 0:
-        agent._actor_step_fused(obs)
+    if actor_step:
+        agent._actor_step_fused(obs, pi)
         tick("actor step (every 2nd update)")
         agent._soft_update_fused()
         tick("Polyak")
@@ -99,10 +104,10 @@ def main() -> None:
     relu = "torch relu_" if args.torch_relu else "int16 relu_"
     print(f"TD3 {str(agent.train_dtype)[6:]} update ({relu}), 2x{WIDTH}, batch {BATCH}, {args.threads} thread(s), "
           f"{args.updates} updates, load {os.getloadavg()[0]:.2f}")
-    print(f"{'phase':34s} {'ms/update':>10s} {'share':>7s}")
+    print(f"{'phase':44s} {'ms/update':>10s} {'share':>7s}")
     for name, seconds in times.items():
-        print(f"{name:34s} {1e3 * seconds / args.updates:10.3f} {100 * seconds / total:6.1f}%")
-    print(f"{'total':34s} {1e3 * total / args.updates:10.3f}")
+        print(f"{name:44s} {1e3 * seconds / args.updates:10.3f} {100 * seconds / total:6.1f}%")
+    print(f"{'total':44s} {1e3 * total / args.updates:10.3f}")
     print(f"phased sequence == agent.update (same weights after {args.updates + 30} updates): {same}")
     if not same:
         raise SystemExit("the phased sequence drifted from TD3Agent._update_fused: update this script")

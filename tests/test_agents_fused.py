@@ -193,3 +193,76 @@ def test_bf16_relu_through_the_bits_equals_torch():
     assert torch.equal(act, torch.relu(z)) and not torch.signbit(act).any()
     z32 = z.float()
     assert torch.equal(relu_(z32.clone()), torch.relu(z32))  # fp32: torch's own
+
+
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+def test_joint_online_and_target_passes_equal_separate_passes(algo):
+    """bf16 throughout: the update runs the online and target networks as one batched pass
+    (SharedCast); the same updates with separate passes must give the same weights."""
+    cfg = _config(algo, train_precision="bf16", target_precision="bf16", hidden_sizes=(64, 64))
+    joint, separate = make_agent(OBS, ACT, cfg, seed=3), make_agent(OBS, ACT, cfg, seed=3)
+    assert joint.joint
+    separate.joint = False
+    for batch in _batches(12, size=64):
+        m_joint, m_separate = joint.update(batch), separate.update(batch)
+    assert m_joint.keys() == m_separate.keys()
+    for key in m_joint:
+        torch.testing.assert_close(m_joint[key], m_separate[key], rtol=1e-3, atol=1e-5)
+    _assert_states_close(joint, separate, rtol=1e-3, atol=1e-5)
+    # and the joint path did train: weights moved from the initial ones
+    fresh = make_agent(OBS, ACT, cfg, seed=3).state_tensors()
+    assert not torch.allclose(joint.state_tensors()["critic1.hidden.0.weight"],
+                              fresh["critic1.hidden.0.weight"])
+
+
+def test_shared_cast_follows_each_groups_writes():
+    from rocketland.agents.networks import Critic, FlatParams, SharedCast
+    torch.manual_seed(0)
+    online = FlatParams([Critic(OBS, ACT, (16, 8)) for _ in range(2)])
+    target = FlatParams([Critic(OBS, ACT, (16, 8)) for _ in range(2)], with_grad=False)
+    shared = SharedCast([online, target], torch.bfloat16)
+
+    def check():
+        joint = shared.cast(torch.bfloat16)
+        for name, stacked in online._stacked.items():
+            expected = torch.cat([stacked, target.stacked(name)]).to(torch.bfloat16)
+            assert torch.equal(joint(name), expected), name
+            assert torch.equal(online.cast(torch.bfloat16)(name), expected[:2]), name
+            assert torch.equal(target.cast(torch.bfloat16)(name), expected[2:]), name
+
+    check()
+    target.lerp_from(online, 0.5)  # Polyak writes the target group only
+    check()
+    online.modules[1].load_state_dict(online.modules[0].state_dict())  # through a module
+    online.mark_written()
+    check()
+
+
+def test_bf16_copies_follow_a_loaded_checkpoint():
+    """Loading writes through the modules' parameters; the bf16 copies the update computes
+    with must follow (a stale copy would train the loaded agent on the old weights)."""
+    cfg = _config("td3", train_precision="bf16", target_precision="bf16", hidden_sizes=(32, 32))
+    batches = _batches(6, size=32)
+    source, loaded = make_agent(OBS, ACT, cfg, seed=1), make_agent(OBS, ACT, cfg, seed=2)
+    for batch in batches[:3]:
+        source.update(batch)
+        loaded.update(batch)  # its bf16 copies now hold its own (different) weights
+    loaded.load_state_tensors(source.state_tensors())
+    for batch in batches[3:]:
+        source.update(batch)
+        loaded.update(batch)
+    _assert_states_close(source, loaded, rtol=0, atol=0)
+
+
+def test_bf16_relu_backward_through_the_bits_equals_threshold_backward():
+    from rocketland.agents.networks import relu_, relu_backward
+    g = torch.Generator().manual_seed(1)
+    out = relu_(torch.randn(2, 32, 40, generator=g).to(torch.bfloat16))
+    out.view(-1)[:3] = torch.tensor([0.0, 1e-40, float("inf")])
+    grad = torch.randn(2, 32, 40, generator=g).to(torch.bfloat16)
+    reference = torch.ops.aten.threshold_backward(grad, out, 0)
+    assert torch.equal(relu_backward(grad, out), reference)
+    row = torch.randn(2, 1, 40, generator=g).to(torch.bfloat16)  # broadcast, as backward_action
+    assert torch.equal(relu_backward(row, out),
+                       torch.ops.aten.threshold_backward(row.expand_as(out), out, 0))
+    assert (relu_backward(grad, out) == 0).sum() >= (out == 0).sum()  # the mask did apply

@@ -14,6 +14,7 @@ All actions live in [-1, 1]; the training loop rescales to the environment's bou
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,8 @@ from rocketland.agents.networks import (
     FlatActor,
     FlatAdam,
     FlatParams,
+    SharedCast,
+    StackedActors,
     StackedCritics,
     min_critic_on_samples,
     resolve_precision,
@@ -46,6 +49,28 @@ def _adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
 def polyak_update(target: torch.nn.Module, online: torch.nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau online, in one foreach call."""
     torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+
+
+class LazyMetrics(Mapping):
+    """An update's metrics (name -> scalar tensor), each computed when first read: the
+    trainer reads them every ``log_every`` steps, the update returns them every step."""
+
+    def __init__(self, compute: dict[str, Callable[[], torch.Tensor]]):
+        self._compute, self._values = dict(compute), {}
+
+    def add(self, name: str, compute: Callable[[], torch.Tensor]) -> None:
+        self._compute[name] = compute
+
+    def __getitem__(self, name: str) -> torch.Tensor:
+        if name not in self._values:
+            self._values[name] = self._compute[name]()
+        return self._values[name]
+
+    def __iter__(self):
+        return iter(self._compute)
+
+    def __len__(self) -> int:
+        return len(self._compute)
 
 
 def _fused_update_available() -> bool:
@@ -167,6 +192,9 @@ class OffPolicyAgent:
     def _after_load(self) -> None:
         """Hook: re-bind flat optimiser state after ``optimizer.load_state_dict``."""
 
+    def _weights_written(self) -> None:
+        """Hook: weights were written through the modules (``load_state_dict``)."""
+
     def load_policy_weights(self, networks: dict[str, torch.nn.Module]) -> list[str]:
         """Warm start from a loaded policy's networks (``LoadedPolicy.nets``, named as
         :meth:`policy_modules`): each network and its target get the weights; optimiser
@@ -181,6 +209,7 @@ class OffPolicyAgent:
                     modules[target].load_state_dict(networks[name].state_dict())
             except RuntimeError as exc:
                 raise ValueError(f"policy network {name!r} does not match this agent: {exc}") from exc
+        self._weights_written()
         return list(self.policy_modules())
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
@@ -200,6 +229,7 @@ class OffPolicyAgent:
                                      "param_groups": opt.state_dict()["param_groups"]})
             self.noise_gen.set_state(tensors["rng.noise_gen"])
             self.num_updates = int(tensors["counters.num_updates"][0])
+            self._weights_written()
             self._after_load()
         except (KeyError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint weights do not match this agent: {exc}") from exc
@@ -255,11 +285,27 @@ class TD3Agent(OffPolicyAgent):
         self.critic_targets_fn = StackedCritics(self.flat_critic_targets, n_critic)
         self.flat_actor_opt = FlatAdam(self.actor_opt, [self.flat_actor])
         self.flat_critic_opt = FlatAdam(self.critic_opt, [self.flat_critics])
+        # low precision throughout: online and target networks share one bf16 copy, so the
+        # update evaluates the online critics on (s, a) with the targets on (s', a'), and
+        # pi(s) with pi'(s'), as single batched passes (docs/agents.md, Speed)
+        self.joint = self.train_dtype != torch.float32 and self.train_dtype == self.target_dtype
+        if self.joint:
+            self.all_critics_fn = StackedCritics(
+                SharedCast([self.flat_critics, self.flat_critic_targets], self.train_dtype), n_critic)
+            self.actor_pair_fn = StackedActors(
+                SharedCast([self.flat_actor, self.flat_actor_target], self.train_dtype), n_actor)
 
     def _after_load(self) -> None:
         if self.fused:
             self.flat_actor_opt.adopt_state()
             self.flat_critic_opt.adopt_state()
+
+    def _weights_written(self) -> None:
+        if self.fused:  # a write through a module's parameter does not reach the flat
+            # buffer's version counter, which the low-precision copies refresh by
+            for flat in (self.flat_actor, self.flat_actor_target, self.flat_critics,
+                         self.flat_critic_targets):
+                flat.mark_written()
 
     def _clip(self, nets: list[torch.nn.Module]) -> None:
         if self.cfg.max_grad_norm > 0:
@@ -272,14 +318,44 @@ class TD3Agent(OffPolicyAgent):
         the stacked target critics in ``target_dtype``, the same noise draws."""
         next_obs, dtype = b["next_obs"], self.target_dtype
         next_action, _ = self.actor_target_fn.forward(next_obs, dtype)
+        next_action = self._smoothed(next_action)
+        next_q, _ = self.critic_targets_fn.forward(next_obs, next_action, dtype=dtype)
+        return self._bootstrap(b, next_q)
+
+    def _smoothed(self, next_action: torch.Tensor) -> torch.Tensor:
+        """Target policy smoothing: clip(a' + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)."""
         if self.target_noise > 0:
             noise = torch.randn(next_action.shape, generator=self.noise_gen,
                                 device=self.device) * self.target_noise
             noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
             next_action = (next_action + noise).clamp_(-1.0, 1.0)
-        next_q, _ = self.critic_targets_fn.forward(next_obs, next_action, dtype=dtype)
+        return next_action
+
+    def _bootstrap(self, b: dict[str, torch.Tensor], next_q: torch.Tensor) -> torch.Tensor:
+        """y = r + gamma (1 - d) min_j Q'_j, from the target critics' values [n, B]."""
         next_q = next_q.amin(0) if self.n_critics > 1 else next_q[0]
         return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
+
+    @torch.no_grad()
+    def _joint_forward(self, b: dict[str, torch.Tensor], actor_step: bool):
+        """The target, Q_j(s, a) with what the critics' backward needs, and (on actor-step
+        updates) pi(s) with its layer inputs, from batched passes over online and target
+        networks together (same arithmetic as the separate passes; same noise draws)."""
+        obs, actions, next_obs, dtype = b["obs"], b["actions"], b["next_obs"], self.train_dtype
+        pi = None
+        if actor_step:  # the actor does not change before its step: pi(s) now is pi(s) then
+            out, acts = self.actor_pair_fn.forward(torch.stack([obs, next_obs]), dtype)
+            next_action, pi = out[1], (out[0], [a[0] for a in acts])
+        else:
+            next_action, _ = self.actor_target_fn.forward(next_obs, dtype)
+        next_action = self._smoothed(next_action)
+        n = self.n_critics
+        online_in = StackedCritics.low_input(obs, actions, dtype)
+        target_in = StackedCritics.low_input(next_obs, next_action, dtype)
+        size = (n, *online_in.shape)
+        q_all, acts_all = self.all_critics_fn.forward_low(
+            torch.cat([online_in.expand(size), target_in.expand(size)]))
+        return self._bootstrap(b, q_all[n:]), q_all[:n], [a[:n] for a in acts_all], pi
 
     @torch.no_grad()
     def _update_fused(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -290,27 +366,33 @@ class TD3Agent(OffPolicyAgent):
         obs, actions = b["obs"], b["actions"]
         batch = obs.shape[0]
         self.num_updates += 1
-        target = self._target_fused(b)
-        q, acts = self.critics_fn.forward(obs, actions, dtype=self.train_dtype)  # [n, B]
+        actor_step = self.num_updates % self.policy_delay == 0
+        if self.joint:
+            target, q, acts, pi = self._joint_forward(b, actor_step)  # q [n, B]
+        else:
+            target, pi = self._target_fused(b), None
+            q, acts = self.critics_fn.forward(obs, actions, dtype=self.train_dtype)
         diff = q - target
         self.critics_fn.backward_weights(diff * (2.0 / batch), acts)
         self._clip(self.critics)
         self.flat_critic_opt.step()
-        losses = diff.square().mean(1)
-        metrics = {"losses/qf1_loss": losses[0], "losses/qf1_values": q[0].mean()}
+        # computed only if read (the trainer logs every log_every steps)
+        metrics = LazyMetrics({"losses/qf1_loss": lambda: diff[0].square().mean(),
+                               "losses/qf1_values": lambda: q[0].mean()})
         if self.n_critics > 1:
-            metrics["losses/qf2_loss"] = losses[1]
-        if self.num_updates % self.policy_delay == 0:
-            q_pi = self._actor_step_fused(obs)
+            metrics.add("losses/qf2_loss", lambda: diff[1].square().mean())
+        if actor_step:
+            q_pi = self._actor_step_fused(obs, pi)
             self._soft_update_fused()
-            metrics["losses/actor_loss"] = -q_pi.mean()
+            metrics.add("losses/actor_loss", lambda: -q_pi.mean())
         return metrics
 
     @torch.no_grad()
-    def _actor_step_fused(self, obs: torch.Tensor) -> torch.Tensor:
-        """Actor step against critic 1 on the flat weights; returns Q_1(s, pi(s)) [1, B]."""
+    def _actor_step_fused(self, obs: torch.Tensor, pi=None) -> torch.Tensor:
+        """Actor step against critic 1 on the flat weights; returns Q_1(s, pi(s)) [1, B].
+        ``pi``: pi(s) and its layer inputs if already computed (``_joint_forward``)."""
         first = slice(0, 1)
-        action, actor_acts = self.actor_fn.forward(obs, self.train_dtype)
+        action, actor_acts = pi if pi is not None else self.actor_fn.forward(obs, self.train_dtype)
         q_pi, critic_acts = self.critics_fn.forward(obs, action, first, self.train_dtype)
         d_q = torch.full((1, 1), -1.0 / obs.shape[0], device=self.device)
         d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]

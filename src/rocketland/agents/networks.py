@@ -101,6 +101,20 @@ def relu_(x: torch.Tensor) -> torch.Tensor:
     return x.relu_()
 
 
+def relu_backward(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """dL/dz of ``out = relu(z)`` given dL/dout: ``grad`` where ``out > 0``, else 0.
+
+    A bf16 pair on the CPU goes through the int16 bits again: ``out`` (non-negative, from
+    :func:`relu_`) has bits >= 1 exactly where it is positive, so ``clamp(bits, 0, 1)`` is the
+    0/1 mask and an int16 product applies it, bit-exact. ~2x faster than bf16
+    ``threshold_backward`` on this CPU when the operands are in cache. ``grad`` may be
+    broadcast (expanded) to ``out``'s shape; elsewhere this is ``threshold_backward``."""
+    if grad.dtype == torch.bfloat16 and out.dtype == torch.bfloat16 and out.device.type == "cpu":
+        mask = out.view(torch.int16).clamp(0, 1)
+        return (grad.view(torch.int16) * mask).view(torch.bfloat16)
+    return torch.ops.aten.threshold_backward(grad.expand_as(out), out, 0)
+
+
 # ---------------------------------------------------------------------------------------
 # fast target evaluation
 
@@ -222,6 +236,7 @@ class FlatParams:
         self.grad = torch.zeros_like(self.flat) if with_grad else None
         self._stacked: dict[str, torch.Tensor] = {}
         self._casts: dict[torch.dtype, list] = {}
+        self._shared: dict[torch.dtype, tuple[SharedCast, int]] = {}  # set by SharedCast
         self._stacked_grad: dict[str, torch.Tensor] = {}
         self.views: dict[nn.Parameter, tuple[int, int]] = {}  # param -> (offset, numel)
         offset = 0
@@ -248,10 +263,15 @@ class FlatParams:
 
     def cast(self, dtype: torch.dtype):
         """``stacked``-like accessor for a copy of the weights in ``dtype``. The copy is kept
-        and refreshed (one op, no allocation) only when the weights changed since: tensor
-        version counters (shared by views) see every in-place write, Polyak or load."""
+        and refreshed (one op, no allocation) only when the weights changed since: the flat
+        buffer's version counter (shared by its views) sees every in-place write to it;
+        writes through the modules need :meth:`mark_written`."""
         if dtype == self.flat.dtype:
             return self.stacked
+        shared = self._shared.get(dtype)
+        if shared is not None:
+            joint, group = shared
+            return joint.group_cast(group)
         cache = self._casts.get(dtype)
         if cache is None:
             buf = torch.empty(self.flat.shape, dtype=dtype, device=self.flat.device)
@@ -269,10 +289,84 @@ class FlatParams:
     def stacked_grad(self, name: str) -> torch.Tensor:
         return self._stacked_grad[name]
 
+    def version(self) -> int:
+        """Changes whenever the flat buffer is written in place (Polyak, FlatAdam, or
+        :meth:`mark_written`)."""
+        return self.flat._version
+
+    def mark_written(self) -> None:
+        """Call after writing weights through the modules' parameters (``load_state_dict``):
+        ``p.data`` is a view of ``flat`` but keeps its own version counter, so such writes
+        are invisible to :meth:`cast`'s refresh check otherwise."""
+        torch.autograd.graph.increment_version(self.flat)
+
     @torch.no_grad()
     def lerp_from(self, online: FlatParams, tau: float) -> None:
         """Polyak: self <- (1 - tau) self + tau online, one op for the whole group."""
         self.flat.lerp_(online.flat, tau)
+
+
+class SharedCast:
+    """One low-precision copy of the weights of several :class:`FlatParams` groups of the
+    same module shape, so that one batched product runs the members of all of them.
+
+    The TD3 update evaluates the online critics on (s, a) and the target critics on
+    (s', a') at the same weights' moment; with the critics' and the targets' bf16 copies side
+    by side, ``stacked(name)`` is ``[n_online + n_target, *shape]`` and both run as one
+    ``bmm`` per layer instead of two (each bf16 product has a fixed cost of ~20 us on this
+    CPU). Each group's own ``FlatParams.cast(dtype)`` then returns its slice of this buffer
+    (no second copy); a group's slice is refreshed only when that group's weights changed
+    (its version counter, as in ``FlatParams.cast``)."""
+
+    def __init__(self, groups: Sequence[FlatParams], dtype: torch.dtype):
+        self.groups, self.dtype = list(groups), dtype
+        ref = self.groups[0]
+        names = list(ref._stacked)
+        for g in self.groups[1:]:
+            if [(k, t.shape[1:]) for k, t in g._stacked.items()] != \
+                    [(k, ref._stacked[k].shape[1:]) for k in names]:
+                raise ValueError("SharedCast: the groups' modules differ in shape")
+        members = sum(g.n for g in self.groups)
+        numel = {name: ref._stacked[name][0].numel() for name in names}
+        self.buf = torch.empty(members * sum(numel.values()), dtype=dtype, device=ref.flat.device)
+        self.views: dict[str, torch.Tensor] = {}
+        offset = 0
+        for name in names:
+            span = members * numel[name]
+            self.views[name] = self.buf[offset:offset + span].view(members, *ref._stacked[name].shape[1:])
+            offset += span
+        self.slices, start = [], 0
+        for g in self.groups:
+            self.slices.append(slice(start, start + g.n))
+            start += g.n
+        self._group_views = [{name: v[sl] for name, v in self.views.items()} for sl in self.slices]
+        self._dst = [list(views.values()) for views in self._group_views]
+        self._src = [[g._stacked[name] for name in names] for g in self.groups]
+        self._versions = [-1] * len(self.groups)
+        for i, g in enumerate(self.groups):
+            g._shared[dtype] = (self, i)
+
+    def _refresh(self, group: int) -> None:
+        version = self.groups[group].version()
+        if self._versions[group] != version:
+            torch._foreach_copy_(self._dst[group], self._src[group])
+            self._versions[group] = version
+
+    def group_cast(self, group: int):
+        """The ``FlatParams.cast`` accessor of one group: its members' slices."""
+        self._refresh(group)
+        return self._group_views[group].__getitem__
+
+    def cast(self, dtype: torch.dtype):
+        """``FlatParams.cast``-like accessor over all groups' members, in order."""
+        if dtype != self.dtype:
+            raise ValueError(f"SharedCast holds {self.dtype}, asked for {dtype}")
+        for group in range(len(self.groups)):
+            self._refresh(group)
+        return self.views.__getitem__
+
+    def version(self) -> tuple[int, ...]:
+        return tuple(g.version() for g in self.groups)
 
 
 class FlatAdam:
@@ -356,38 +450,75 @@ class StackedCritics:
         self.p = params
         self.n_hidden = n_hidden
         self.hidden = _mlp_layers("hidden", n_hidden)
+        self._first_layer: dict[torch.dtype, tuple[int, torch.Tensor]] = {}
+
+    def first_layer(self, dtype: torch.dtype) -> torch.Tensor:
+        """The low-precision first layer of all members as one matrix [n, H, S + A + 1]:
+        the observation and action parts side by side with the bias as a last input column
+        (the input gets a column of ones). Rebuilt only when the
+        weights changed (as :meth:`FlatParams.cast`): one plain ``bmm`` per forward instead
+        of a concatenation and a bias-broadcasting ``baddbmm`` (measured ~15% faster on this
+        CPU for this layer)."""
+        version = self.p.version()
+        cached = self._first_layer.get(dtype)
+        if cached is not None and cached[0] == version:
+            return cached[1]
+        st = self.p.cast(dtype)
+        w1 = torch.cat([st("obs_in.weight"), st("act_in.weight"),
+                        st("obs_in.bias").unsqueeze(2)], dim=2)
+        self._first_layer[dtype] = (version, w1)
+        return w1
+
+    @staticmethod
+    def low_input(obs: torch.Tensor, act: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """[s, a, 1] in ``dtype``: the first-layer input of a low-precision forward."""
+        ones = torch.ones((*obs.shape[:-1], 1), dtype=dtype, device=obs.device)
+        return torch.cat([obs.to(dtype), act.to(dtype), ones], dim=-1)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor, members: slice = slice(None),
                 dtype: torch.dtype = torch.float32):
         """Q [n, B] (fp32) and what the backward passes need: the input [s, a] [B, S + A]
-        (in ``dtype``) and the post-ReLU activations [n, B, H] of every hidden layer;
-        ``dtype`` other than fp32 = a no-grad evaluation with weights and inputs cast."""
-        low = dtype != torch.float32
+        ([s, a, 1] in a low ``dtype``) and the post-ReLU activations [n, B, H] of every hidden
+        layer; ``dtype`` other than fp32 = a no-grad evaluation with weights and inputs cast."""
+        if dtype != torch.float32:
+            return self.forward_low(self.low_input(obs, act, dtype), members)
         st = self.p.cast(dtype)
+        B = obs.shape[0]
         w_obs, w_act = st("obs_in.weight")[members], st("act_in.weight")[members]
-        n, width, B = w_obs.shape[0], w_obs.shape[1], obs.shape[0]
-        obs_act = torch.cat([obs, act], dim=1).to(dtype)
+        n, width = w_obs.shape[0], w_obs.shape[1]
+        obs_act = torch.cat([obs, act], dim=1)
         w1 = torch.cat([w_obs, w_act], dim=2)  # [n, H, S + A]
         b1 = st("obs_in.bias")[members]
-        if low:
-            # one batched product on the shared input, into a contiguous [n, B, H] (bf16 bmm
-            # is ~30% slower on the strided view below; ~1.5x faster than a loop of addmm)
-            x = relu_(torch.baddbmm(b1.unsqueeze(1), obs_act.expand(n, B, obs_act.shape[1]),
-                                    w1.transpose(1, 2)))
-        else:
-            # the narrow first layer of all members as one 2-D product on [s, a]:
-            # [B, n * H], viewed as [n, B, H] (strided; the fp32 bmm takes it as is)
-            x = torch.addmm(b1.reshape(-1), obs_act, w1.view(n * width, -1).t())
-            x = x.relu_().view(B, n, width).transpose(0, 1)
-        acts = [obs_act, x]
+        # the narrow first layer of all members as one 2-D product on [s, a]:
+        # [B, n * H], viewed as [n, B, H] (strided; the fp32 bmm takes it as is)
+        x = torch.addmm(b1.reshape(-1), obs_act, w1.view(n * width, -1).t())
+        x = x.relu_().view(B, n, width).transpose(0, 1)
+        return self._hidden_and_out([obs_act, x], st, members)
+
+    def forward_low(self, obs_act: torch.Tensor, members: slice = slice(None)):
+        """:meth:`forward` in ``obs_act``'s (low) dtype on a prebuilt input from
+        :meth:`low_input`: [B, S + A + 1] shared by all members, or [n, B, S + A + 1] one
+        per member (the TD3 update's online critics on (s, a) and targets on (s', a'))."""
+        dtype = obs_act.dtype
+        w1 = self.first_layer(dtype)[members]
+        n, B, width = w1.shape[0], obs_act.shape[-2], obs_act.shape[-1]
+        # one batched product into a contiguous [n, B, H] (bf16 bmm is ~30% slower on a
+        # strided view as in the fp32 path; ~1.5x faster than a loop of addmm); the bias
+        # rides in the product (first_layer)
+        x = relu_(torch.bmm(obs_act.expand(n, B, width), w1.transpose(1, 2)))
+        return self._hidden_and_out([obs_act, x], self.p.cast(dtype), members)
+
+    def _hidden_and_out(self, acts: list[torch.Tensor], st, members: slice):
+        x = acts[-1]
         for w_name, b_name in self.hidden:
             x = relu_(torch.baddbmm(st(b_name)[members].unsqueeze(1), x,
                                     st(w_name)[members].transpose(1, 2)))
             acts.append(x)
         w_out, b_out = st("out.weight")[members], st("out.bias")[members]  # [n,1,H], [n,1]
-        if low:  # bf16 matrix-vector products are slow, a one-column bmm is not
+        if x.dtype != torch.float32:  # bf16 matrix-vector products are slow, a one-column bmm is not
             q = torch.baddbmm(b_out.unsqueeze(1), x, w_out.transpose(1, 2)).squeeze(-1)
         else:  # fp32: the other way round
+            n, B = x.shape[0], x.shape[1]
             q = torch.empty((n, B), dtype=x.dtype, device=x.device)
             for i in range(n):
                 torch.addmv(b_out[i], x[i], w_out[i, 0], out=q[i])
@@ -414,7 +545,7 @@ class StackedCritics:
         dx = dq.unsqueeze(2) * st("out.weight")  # [n, B, H]
         for layer in range(self.n_hidden - 1, -1, -1):
             w_name, b_name = self.hidden[layer]
-            dz = torch.ops.aten.threshold_backward(dx, acts[layer + 2], 0)
+            dz = relu_backward(dx, acts[layer + 2])
             if low:
                 gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer + 1]))
                 gr(b_name).copy_(dz.sum(1))
@@ -422,22 +553,22 @@ class StackedCritics:
                 torch.bmm(dz.transpose(1, 2), acts[layer + 1], out=gr(w_name))
                 torch.sum(dz, 1, out=gr(b_name))
             dx = torch.bmm(dz, st(w_name))
-        dz = torch.ops.aten.threshold_backward(dx, acts[1], 0)
+        dz = relu_backward(dx, acts[1])
         g_obs, g_act = gr("obs_in.weight"), gr("act_in.weight")
         obs_act, S = acts[0], g_obs.shape[2]
-        if low:  # all members in one product on the shared input, split into the stored parts
-            g1 = torch.bmm(dz.transpose(1, 2), obs_act.expand(n, B, obs_act.shape[1]))
+        if low:  # all members in one product on the shared input [s, a, 1], split into the
+            # stored parts (the ones column gives the bias gradient)
+            g1 = torch.bmm(dz.transpose(1, 2), obs_act.expand(n, B, obs_act.shape[-1]))
             g_obs.copy_(g1[:, :, :S])
-            g_act.copy_(g1[:, :, S:])
+            g_act.copy_(g1[:, :, S:-1])
+            gr("obs_in.bias").copy_(g1[:, :, -1])
+            return
         else:
             for i in range(n):  # [H, S + A] per member, split into the two stored parts
                 g1 = torch.mm(dz[i].t(), obs_act)
                 g_obs[i].copy_(g1[:, :S])
                 g_act[i].copy_(g1[:, S:])
-        if low:
-            gr("obs_in.bias").copy_(dz.sum(1))
-        else:
-            torch.sum(dz, 1, out=gr("obs_in.bias"))
+        torch.sum(dz, 1, out=gr("obs_in.bias"))
 
     def backward_action(self, dq: torch.Tensor, acts: list[torch.Tensor],
                         members: slice = slice(None)) -> torch.Tensor:
@@ -446,9 +577,9 @@ class StackedCritics:
         st = self.p.cast(dtype)
         dx = dq.to(dtype).unsqueeze(2) * st("out.weight")[members]
         for layer in range(self.n_hidden - 1, -1, -1):
-            dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[layer + 2]), acts[layer + 2], 0)
+            dz = relu_backward(dx, acts[layer + 2])
             dx = torch.bmm(dz, st(self.hidden[layer][0])[members])
-        dz = torch.ops.aten.threshold_backward(dx.expand_as(acts[1]), acts[1], 0)
+        dz = relu_backward(dx, acts[1])
         return torch.bmm(dz, st("act_in.weight")[members]).float()
 
 
@@ -488,4 +619,26 @@ class FlatActor:
                 torch.mm(dz.t(), acts[layer], out=gr(w_name)[0])
                 torch.sum(dz, 0, out=gr(b_name)[0])
             if layer > 0:
-                dz = torch.ops.aten.threshold_backward(torch.mm(dz, st(w_name)[0]), acts[layer], 0)
+                dz = relu_backward(torch.mm(dz, st(w_name)[0]), acts[layer])
+
+
+class StackedActors:
+    """No-grad forward of several actors side by side, each on its own batch, with batched
+    products: over a :class:`SharedCast` of the online and the target actor, the TD3 update
+    computes pi(s) (for its actor step) and pi'(s') (for its target) in one pass."""
+
+    def __init__(self, params: SharedCast, n_hidden: int):
+        self.p = params
+        self.layers = _mlp_layers("hidden", n_hidden) + [("out.weight", "out.bias")]
+
+    def forward(self, obs: torch.Tensor, dtype: torch.dtype):
+        """obs [n, B, S] -> actions [n, B, A] (fp32, tanh in fp32) and the layer inputs
+        [n, B, .] in ``dtype``, as :meth:`FlatActor.forward` per member."""
+        st = self.p.cast(dtype)
+        x = obs.to(dtype)
+        acts = [x]
+        for w_name, b_name in self.layers[:-1]:
+            x = relu_(torch.baddbmm(st(b_name).unsqueeze(1), x, st(w_name).transpose(1, 2)))
+            acts.append(x)
+        action = torch.baddbmm(st("out.bias").unsqueeze(1), x, st("out.weight").transpose(1, 2))
+        return action.float().tanh_(), acts
