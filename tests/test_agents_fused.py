@@ -60,6 +60,38 @@ def test_fused_update_equals_autograd_update(algo, max_grad_norm, hidden, actor_
     _assert_states_close(fused, plain)
 
 
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+@pytest.mark.parametrize("mode", ["teacher", "critic_only"])
+def test_fused_update_with_cloning_term_or_critic_only_equals_autograd(algo, mode):
+    """The imitation phase's two update kinds: TD3+BC's cloning term on labelled states
+    (``teacher``), and critic-only warm-up updates (``update_actor=False``)."""
+    fused = make_agent(OBS, ACT, _config(algo), seed=5)
+    plain = make_agent(OBS, ACT, _config(algo, fused_update=False), seed=5)
+    rng = np.random.default_rng(9)
+    for batch in _batches(8):
+        kwargs = {"update_actor": False} if mode == "critic_only" else {"teacher": {
+            "obs": rng.normal(size=(40, OBS)).astype(np.float32),
+            "actions": rng.uniform(-1, 1, (40, ACT)).astype(np.float32), "weight": 2.5}}
+        m_fused, m_plain = fused.update(batch, **kwargs), plain.update(batch, **kwargs)
+    assert m_fused.keys() == m_plain.keys()
+    assert ("losses/actor_loss" in m_fused) == (mode == "teacher")
+    for key in m_fused:
+        torch.testing.assert_close(m_fused[key], m_plain[key], rtol=1e-4, atol=1e-6)
+    if mode == "teacher":
+        _assert_states_close(fused, plain)
+        return
+    # critic-only: the fused agent holds its (never stepped, all-zero) actor Adam state
+    # eagerly, torch's Adam none; everything else as autograd's
+    sf, sp = fused.state_tensors(), plain.state_tensors()
+    extra = set(sf) - set(sp)
+    assert set(sp) <= set(sf) and all(k.startswith("optim.actor.") for k in extra)
+    assert all(not sf[k].any() for k in extra)
+    for key in sp:
+        torch.testing.assert_close(sf[key].float(), sp[key].float(), rtol=1e-4, atol=1e-6, msg=key)
+    fresh = make_agent(OBS, ACT, _config(algo), seed=5).state_tensors()
+    assert torch.equal(sf["actor.out.weight"], fresh["actor.out.weight"])  # the actor stayed
+
+
 def test_fused_state_roundtrips_exactly_through_safetensors(tmp_path):
     cfg = _config("td3", target_precision="bf16")  # also the cached bf16 weight copies
     a = make_agent(OBS, ACT, cfg, seed=0)

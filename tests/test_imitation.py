@@ -52,20 +52,9 @@ def test_teacher_needs_the_rocket_env(tmp_path):
         Trainer(cfg, tmp_path / "p", progress=False, tensorboard=False)
 
 
-def test_fused_td3_refuses_a_teacher_term():
-    cfg = config_from_dict({"agent": {"hidden_sizes": [8, 8]}}, "td3")
-    agent = make_agent(3, 1, cfg.agent)
-    batch = ReplayBuffer(3, 1, 10)
-    batch.add(np.zeros((4, 3)), np.zeros((4, 1)), np.zeros(4), np.zeros((4, 3)), np.zeros(4))
-    sample = batch.sample(4, np.random.default_rng(0))
-    if agent.fused:
-        with pytest.raises(ValueError, match="fused_update = false"):
-            agent.update(sample, update_actor=False)
-
-
-@pytest.mark.parametrize("algo", ["td3", "sd3"])
-def test_cloning_term_pulls_the_actor_to_the_teacher_and_warmup_freezes_it(algo):
-    cfg = config_from_dict({"agent": {"hidden_sizes": [16, 16], "fused_update": False,
+@pytest.mark.parametrize("algo,fused", [("td3", False), ("td3", True), ("sd3", False)])
+def test_cloning_term_pulls_the_actor_to_the_teacher_and_warmup_freezes_it(algo, fused):
+    cfg = config_from_dict({"agent": {"hidden_sizes": [16, 16], "fused_update": fused,
                                       "num_noise_samples": 2, "actor_lr": 3e-3,
                                       "policy_delay": 1}}, algo)
     agent = make_agent(4, 2, cfg.agent, seed=0)

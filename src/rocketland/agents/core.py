@@ -360,17 +360,20 @@ class TD3Agent(OffPolicyAgent):
         return self._bootstrap(b, q_all[n:]), q_all[:n], [a[:n] for a in acts_all], pi
 
     @torch.no_grad()
-    def _update_fused(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _update_fused(self, b: dict[str, torch.Tensor], teacher: dict[str, Any] | None = None,
+                      update_actor: bool = True) -> dict[str, torch.Tensor]:
         """The autograd update below, with the gradients written out by hand:
         L_c = sum_j mean((Q_j - y)^2) gives dL/dQ_j = 2 (Q_j - y) / B; L_a = -mean(Q_1(s, pi(s)))
         gives dL/dQ_1 = -1 / B, back through critic 1 to the action (no critic weight
-        gradients), then through the actor."""
+        gradients), then through the actor; with a ``teacher``, TD3+BC's loss
+        (``_actor_loss``): dL/dQ_1 = -scale / B and dL/dpi(s_t) = 2 w (pi(s_t) - a_t) / (N A)."""
         obs, actions = b["obs"], b["actions"]
         batch = obs.shape[0]
         self.num_updates += 1
         actor_step = self.num_updates % self.policy_delay == 0
-        if self.joint:
-            target, q, acts, pi = self._joint_forward(b, actor_step)  # q [n, B]
+        if self.joint:  # pi(s) from the joint pass unless the actor step needs pi(s_t) too
+            target, q, acts, pi = self._joint_forward(
+                b, actor_step and update_actor and teacher is None)  # q [n, B]
         else:
             target, pi = self._target_fused(b), None
             q, acts = self.critics_fn.forward(obs, actions, dtype=self.train_dtype)
@@ -384,24 +387,40 @@ class TD3Agent(OffPolicyAgent):
         if self.n_critics > 1:
             metrics.add("losses/qf2_loss", lambda: diff[1].square().mean())
         if actor_step:
-            q_pi = self._actor_step_fused(obs, pi)
+            if update_actor:
+                actor_loss = self._actor_step_fused(obs, pi, teacher)
+                metrics.add("losses/actor_loss", actor_loss)
             self._soft_update_fused()
-            metrics.add("losses/actor_loss", lambda: -q_pi.mean())
         return metrics
 
     @torch.no_grad()
-    def _actor_step_fused(self, obs: torch.Tensor, pi=None) -> torch.Tensor:
-        """Actor step against critic 1 on the flat weights; returns Q_1(s, pi(s)) [1, B].
+    def _actor_step_fused(self, obs: torch.Tensor, pi=None, teacher: dict[str, Any] | None = None):
+        """Actor step against critic 1 on the flat weights (with ``teacher``: TD3+BC's loss,
+        as ``_actor_loss``); returns a function computing the actor loss (for the metrics).
         ``pi``: pi(s) and its layer inputs if already computed (``_joint_forward``)."""
-        first = slice(0, 1)
-        action, actor_acts = pi if pi is not None else self.actor_fn.forward(obs, self.train_dtype)
-        q_pi, critic_acts = self.critics_fn.forward(obs, action, first, self.train_dtype)
-        d_q = torch.full((1, 1), -1.0 / obs.shape[0], device=self.device)
+        first, batch, dtype = slice(0, 1), obs.shape[0], self.train_dtype
+        if teacher is not None:  # one actor pass over the RL and the labelled states
+            action_all, actor_acts = self.actor_fn.forward(torch.cat([obs, teacher["obs"]]), dtype)
+            action = action_all[:batch]
+        else:
+            action, actor_acts = pi if pi is not None else self.actor_fn.forward(obs, dtype)
+        q_pi, critic_acts = self.critics_fn.forward(obs, action, first, dtype)
+        if teacher is None:
+            d_q = torch.full((1, 1), -1.0 / batch, device=self.device)
+        else:  # the Q scale 1 / mean|Q| is detached in _actor_loss: a constant here
+            scale = 1.0 / q_pi.abs().mean().clamp_min(1e-6)
+            d_q = (-scale / batch).reshape(1, 1)
         d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]
+        if teacher is not None:
+            residual = action_all[batch:] - teacher["actions"]
+            d_action = torch.cat([d_action, residual * (2.0 * teacher["weight"] / residual.numel())])
+            action = action_all
         self.actor_fn.backward_weights(d_action, action, actor_acts)
         self._clip([self.actor])
         self.flat_actor_opt.step()
-        return q_pi
+        if teacher is None:
+            return lambda: -q_pi.mean()
+        return lambda: -scale * q_pi.mean() + teacher["weight"] * residual.square().mean()
 
     @torch.no_grad()
     def _soft_update_fused(self) -> None:
@@ -430,12 +449,9 @@ class TD3Agent(OffPolicyAgent):
     def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
         b = self.batch_to_tensors(batch)
-        if self.fused:
-            if teacher is not None or not update_actor:
-                raise ValueError("a teacher (imitation.teacher) with ddpg/td3 needs "
-                                 "agent.fused_update = false")
-            return self._update_fused(b)
         teacher_t = self.teacher_tensors(teacher)
+        if self.fused:
+            return self._update_fused(b, teacher_t, update_actor)
         self.num_updates += 1
         target = self.target_values(b)
         low = self.train_dtype != torch.float32
