@@ -17,7 +17,7 @@ from rocketland.training import Trainer
 from test_training import assert_same_weights, curve, final_weights
 
 
-def rocket_config(total_steps: int = 96, **imitation):
+def rocket_config(total_steps: int = 96, algo: str = "sd3", **imitation):
     """The rocket with a teacher, everything tiny: one teacher landing, one DAgger round of
     one landing, a few fit steps; 4 envs, checkpoint at 48 steps."""
     values = {"teacher": "gfold", "teacher_episodes": 1, "dagger_rounds": 1,
@@ -25,7 +25,7 @@ def rocket_config(total_steps: int = 96, **imitation):
               "critic_warmup_updates": 3}
     values.update(imitation)
     return config_from_dict({
-        "agent": {"algo": "sd3", "hidden_sizes": [16, 16], "num_noise_samples": 2,
+        "agent": {"algo": algo, "hidden_sizes": [16, 16], "num_noise_samples": 2,
                   "batch_size": 16, "learning_starts": 0, "updates_per_step": 0.25,
                   "buffer_size": 5000},
         "run": {"total_steps": total_steps, "num_envs": 4, "eval_every": 0, "eval_episodes": 1,
@@ -139,10 +139,11 @@ def test_pretrain_labels_every_flown_state_and_syncs_targets():
             assert torch.equal(p, q)
 
 
-def test_run_with_teacher_resumes_exactly_and_records_the_phase(tmp_path):
+@pytest.mark.parametrize("algo", ["sd3", "td3"])  # td3: the hand-written update (bf16 on AMX)
+def test_run_with_teacher_resumes_exactly_and_records_the_phase(tmp_path, algo):
     full, cut = tmp_path / "full", tmp_path / "cut"
-    Trainer(rocket_config(), full, progress=False, tensorboard=False).train()
-    Trainer(rocket_config(), cut, progress=False, tensorboard=False).train(_stop_after=72)
+    Trainer(rocket_config(algo=algo), full, progress=False, tensorboard=False).train()
+    Trainer(rocket_config(algo=algo), cut, progress=False, tensorboard=False).train(_stop_after=72)
     Trainer.resume(cut, progress=False, tensorboard=False).train()
     assert curve(cut) == curve(full)
     assert any(r["tag"] == "losses/actor_loss" for r in curve(full))  # past the warm-up
