@@ -173,7 +173,7 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
     """Fig. 3: episodic return against episodes, one line per algorithm (mean of its seeds,
     shaded min-max across seeds), smoothed with a moving average of ``window`` episodes. Runs
     that imitated a teacher first get a left panel: the learner's C1 rate in each DAgger round
-    (mean of the seeds), the part of training the return curve does not show."""
+    (mean of the seeds, shaded min-max), the part of training the return curve does not show."""
     dagger = {algo: [r for r in map(imitation_rounds, files) if r is not None]
               for algo, files in logs.items()}
     dagger = {algo: runs for algo, runs in dagger.items() if runs}
@@ -204,8 +204,12 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
             ax.fill_between(grid, stacked.min(axis=0), stacked.max(axis=0), color=line.get_color(), alpha=0.2)
         if algo in dagger:
             n = min(len(r) for r in dagger[algo])
-            rates = np.mean([r[:n] for r in dagger[algo]], axis=0)
-            ax_im.plot(np.arange(1, n + 1), rates, marker="o", color=line.get_color(), label=algo)
+            runs = np.array([r[:n] for r in dagger[algo]])
+            rounds = np.arange(1, n + 1)
+            ax_im.plot(rounds, runs.mean(axis=0), marker="o", color=line.get_color(), label=algo)
+            if len(runs) > 1:  # the seeds' spread, as on the right
+                ax_im.fill_between(rounds, runs.min(axis=0), runs.max(axis=0),
+                                   color=line.get_color(), alpha=0.2)
         drawn = True
     if not drawn:
         import matplotlib.pyplot as plt
