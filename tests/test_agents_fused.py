@@ -266,7 +266,6 @@ def test_shared_cast_follows_each_groups_writes():
     target.lerp_from(online, 0.5)  # Polyak writes the target group only
     check()
     online.modules[1].load_state_dict(online.modules[0].state_dict())  # through a module
-    online.mark_written()
     check()
 
 

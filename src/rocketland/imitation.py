@@ -191,7 +191,6 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
                       f"fit loss {loss:.4f}, {row['wall_clock_s']:.0f} s", file=sys.stderr,
                       flush=True)
     sync_actor_targets(agent)
-    agent.mark_weights_written()  # the fits wrote the actors through their modules
     record = {"teacher": im.teacher, "teacher_settings": teacher_settings, "env_steps": env_steps,
               "episodes": im.teacher_episodes + im.dagger_rounds * im.dagger_episodes,
               "labels": int(len(obs)), "wall_clock_s": round(time.perf_counter() - t0, 1),

@@ -168,6 +168,15 @@ def imitation_rounds(log_path: Path) -> np.ndarray | None:
     return np.asarray(rates) if rates else None
 
 
+def _mean_and_spread(ax, x: np.ndarray, runs: np.ndarray, **line_kw) -> str:
+    """The mean of ``runs`` [seeds, len(x)] as a line, shaded min-max where there are several
+    seeds; returns the line's colour."""
+    line, = ax.plot(x, runs.mean(axis=0), **line_kw)
+    if len(runs) > 1:
+        ax.fill_between(x, runs.min(axis=0), runs.max(axis=0), color=line.get_color(), alpha=0.2)
+    return line.get_color()
+
+
 def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "episode",
                          y_key: str = "episodic_return", window: int = 50) -> Path | None:
     """Fig. 3: episodic return against episodes, one line per algorithm (mean of its seeds,
@@ -199,17 +208,11 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
             continue
         grid = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 300)
         stacked = np.array([np.interp(grid, x, y) for x, y in curves])
-        line, = ax.plot(grid, stacked.mean(axis=0), label=f"{algo} ({len(curves)} seed{'s' * (len(curves) > 1)})")
-        if len(curves) > 1:
-            ax.fill_between(grid, stacked.min(axis=0), stacked.max(axis=0), color=line.get_color(), alpha=0.2)
+        color = _mean_and_spread(ax, grid, stacked, label=f"{algo} ({len(curves)} seed{'s' * (len(curves) > 1)})")
         if algo in dagger:
             n = min(len(r) for r in dagger[algo])
-            runs = np.array([r[:n] for r in dagger[algo]])
-            rounds = np.arange(1, n + 1)
-            ax_im.plot(rounds, runs.mean(axis=0), marker="o", color=line.get_color(), label=algo)
-            if len(runs) > 1:  # the seeds' spread, as on the right
-                ax_im.fill_between(rounds, runs.min(axis=0), runs.max(axis=0),
-                                   color=line.get_color(), alpha=0.2)
+            _mean_and_spread(ax_im, np.arange(1, n + 1), np.array([r[:n] for r in dagger[algo]]),
+                             label=algo, marker="o", color=color)
         drawn = True
     if not drawn:
         import matplotlib.pyplot as plt

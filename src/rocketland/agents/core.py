@@ -192,11 +192,6 @@ class OffPolicyAgent:
     def _after_load(self) -> None:
         """Hook: re-bind flat optimiser state after ``optimizer.load_state_dict``."""
 
-    def mark_weights_written(self) -> None:
-        """Call after writing weights through the modules (``load_state_dict``, an optimiser
-        of one's own on ``agent.actors``): an agent that keeps low-precision copies of its
-        weights (TD3/DDPG's hand-written update) refreshes them."""
-
     def load_policy_weights(self, networks: dict[str, torch.nn.Module]) -> list[str]:
         """Warm start from a loaded policy's networks (``LoadedPolicy.nets``, named as
         :meth:`policy_modules`): each network and its target get the weights; optimiser
@@ -211,7 +206,6 @@ class OffPolicyAgent:
                     modules[target].load_state_dict(networks[name].state_dict())
             except RuntimeError as exc:
                 raise ValueError(f"policy network {name!r} does not match this agent: {exc}") from exc
-        self.mark_weights_written()
         return list(self.policy_modules())
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
@@ -231,7 +225,6 @@ class OffPolicyAgent:
                                      "param_groups": opt.state_dict()["param_groups"]})
             self.noise_gen.set_state(tensors["rng.noise_gen"])
             self.num_updates = int(tensors["counters.num_updates"][0])
-            self.mark_weights_written()
             self._after_load()
         except (KeyError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint weights do not match this agent: {exc}") from exc
@@ -301,13 +294,6 @@ class TD3Agent(OffPolicyAgent):
         if self.fused:
             self.flat_actor_opt.adopt_state()
             self.flat_critic_opt.adopt_state()
-
-    def mark_weights_written(self) -> None:
-        if self.fused:  # a write through a module's parameter does not reach the flat
-            # buffer's version counter, which the low-precision copies refresh by
-            for flat in (self.flat_actor, self.flat_actor_target, self.flat_critics,
-                         self.flat_critic_targets):
-                flat.mark_written()
 
     def _clip(self, nets: list[torch.nn.Module]) -> None:
         if self.cfg.max_grad_norm > 0:

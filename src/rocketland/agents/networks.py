@@ -252,7 +252,12 @@ class FlatParams:
                     if p.shape != shape:
                         raise ValueError(f"FlatParams: {name} shapes differ")
                     self._stacked[name][i].copy_(p)
-                    p.data = self._stacked[name][i]
+                    # the same Parameter object (modules and optimisers keep it), now an alias
+                    # of its slice of ``flat`` sharing the version counter, so writes through
+                    # the module (load_state_dict, an optimiser step) are seen by ``cast``
+                    # (``p.data = view`` would keep the parameter's own counter)
+                    torch.utils.swap_tensors(p, nn.Parameter(self._stacked[name][i],
+                                                             requires_grad=p.requires_grad))
                     if with_grad:
                         p.grad = self._stacked_grad[name][i]
                     self.views[p] = (offset + i * numel, numel)
@@ -264,8 +269,8 @@ class FlatParams:
     def cast(self, dtype: torch.dtype):
         """``stacked``-like accessor for a copy of the weights in ``dtype``. The copy is kept
         and refreshed (one op, no allocation) only when the weights changed since: the flat
-        buffer's version counter (shared by its views) sees every in-place write to it;
-        writes through the modules need :meth:`mark_written`."""
+        buffer's version counter, shared by its views and the modules' parameters, sees every
+        in-place write, Polyak, Adam or load."""
         if dtype == self.flat.dtype:
             return self.stacked
         shared = self._shared.get(dtype)
@@ -290,15 +295,8 @@ class FlatParams:
         return self._stacked_grad[name]
 
     def version(self) -> int:
-        """Changes whenever the flat buffer is written in place (Polyak, FlatAdam, or
-        :meth:`mark_written`)."""
+        """Changes whenever any weight of the group is written in place."""
         return self.flat._version
-
-    def mark_written(self) -> None:
-        """Call after writing weights through the modules' parameters (``load_state_dict``):
-        ``p.data`` is a view of ``flat`` but keeps its own version counter, so such writes
-        are invisible to :meth:`cast`'s refresh check otherwise."""
-        torch.autograd.graph.increment_version(self.flat)
 
     @torch.no_grad()
     def lerp_from(self, online: FlatParams, tau: float) -> None:
@@ -335,11 +333,9 @@ class SharedCast:
             span = members * numel[name]
             self.views[name] = self.buf[offset:offset + span].view(members, *ref._stacked[name].shape[1:])
             offset += span
-        self.slices, start = [], 0
-        for g in self.groups:
-            self.slices.append(slice(start, start + g.n))
-            start += g.n
-        self._group_views = [{name: v[sl] for name, v in self.views.items()} for sl in self.slices]
+        starts = [sum(g.n for g in self.groups[:i]) for i in range(len(self.groups) + 1)]
+        self._group_views = [{name: v[a:b] for name, v in self.views.items()}
+                             for a, b in zip(starts[:-1], starts[1:], strict=True)]
         self._dst = [list(views.values()) for views in self._group_views]
         self._src = [[g._stacked[name] for name in names] for g in self.groups]
         self._versions = [-1] * len(self.groups)
