@@ -139,6 +139,49 @@ def test_pretrain_labels_every_flown_state_and_syncs_targets():
             assert torch.equal(p, q)
 
 
+def test_selection_hands_rl_the_refit_that_validated_best(monkeypatch):
+    """select_episodes: every refit is flown on the validation starts and the best one (ties:
+    the later) is what the phase leaves in the actors. The validation readings are scripted
+    here so the best round is known; the weights left must be that round's refit, not the
+    last one."""
+    import rocketland.imitation as imitation
+
+    readings, snapshots = iter([0.5, 0.75, 0.25, 0.75, 0.0]), []
+
+    def scripted(agent, env, scaler):
+        assert env.num_envs == 2  # one validation landing per sub-env
+        snapshots.append([p.detach().clone() for p in agent.actors[0].parameters()])
+        return next(readings)
+
+    monkeypatch.setattr(imitation, "validation_success", scripted)
+    cfg = rocket_config(dagger_rounds=4, select_episodes=2, fit_steps=5)
+    agent = make_agent(24, 3, cfg.agent, seed=0)
+    _, record = pretrain(agent, cfg, ReplayBuffer(24, 3, 20000), progress=False)
+    assert record["selected_round"] == 3  # 0.75 in rounds 1 and 3: the later
+    assert [r["validation_success_rate"] for r in record["rounds"]] == [0.5, 0.75, 0.25, 0.75, 0.0]
+    assert not all(torch.equal(p, q) for p, q in zip(snapshots[3], snapshots[4], strict=True))
+    for p, q in zip(agent.actors[0].parameters(), snapshots[3], strict=True):
+        assert torch.equal(p, q)
+    for p, q in zip(agent.actors[0].parameters(), agent.actor_targets[0].parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_validation_flies_deterministic_landings_from_their_own_seeds():
+    from rocketland.imitation import VALIDATION_SEED, validation_success
+    from rocketland.training import ActionScaler, evaluation_env_kwargs, make_vector_env
+
+    lowest_flight_seed = min(s for k in range(1000) for s in flight_seeds(999, k, 1000))
+    assert VALIDATION_SEED + 100_000 < lowest_flight_seed
+    assert VALIDATION_SEED > 1_000_000 + 100_000  # periodic evaluation: 1e6 + i
+    cfg = rocket_config()
+    agent = make_agent(24, 3, cfg.agent, seed=0)
+    env = make_vector_env(cfg.run.env_id, 3, evaluation_env_kwargs(cfg.env_kwargs))
+    scaler = ActionScaler(env.single_action_space)
+    first, second = validation_success(agent, env, scaler), validation_success(agent, env, scaler)
+    env.close()
+    assert first == second == 0.0  # an untrained actor does not land; same starts twice
+
+
 @pytest.mark.parametrize("algo", ["sd3", "td3"])  # td3: the hand-written update (bf16 on AMX)
 def test_run_with_teacher_resumes_exactly_and_records_the_phase(tmp_path, algo):
     full, cut = tmp_path / "full", tmp_path / "cut"

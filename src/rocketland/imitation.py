@@ -41,6 +41,7 @@ from rocketland.agents.networks import Actor
 
 TEACHER_ENV_PREFIX = "rocketland/"
 ROUND_SEED_STRIDE = 100_003  # flight seeds of round k: base + k * stride + i
+VALIDATION_SEED = 3_000_000  # validation landing i resets with this + i (select_episodes)
 NOISE_STREAM = 7  # a flight's action noise: its own generator, seeded (flight seed, this)
 
 
@@ -145,6 +146,13 @@ def check_teacher_fits(cfg: TrainConfig, action_low: np.ndarray, action_high: np
         raise ValueError("imitation.teacher needs the env's actions in [-1, 1]")
 
 
+def validation_success(agent: OffPolicyAgent, env, scaler) -> float:
+    """C1 rate of the policy's deterministic landings from ``VALIDATION_SEED + i``."""
+    from rocketland.training import evaluate
+
+    return float(evaluate(agent, env, scaler, VALIDATION_SEED)["eval/success_rate"])
+
+
 def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
              progress: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Teacher flights and DAgger rounds (module docstring). Adds every transition to
@@ -159,6 +167,14 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
     labels_act: list[np.ndarray] = []
     rounds: list[dict[str, Any]] = []
     env_steps = 0
+    validation = None
+    if im.select_episodes:
+        from rocketland.training import ActionScaler, evaluation_env_kwargs, make_vector_env
+
+        validation = make_vector_env(run.env_id, im.select_episodes,
+                                     evaluation_env_kwargs(cfg.env_kwargs))
+        scaler = ActionScaler(validation.single_action_space)
+    best: tuple[float, int, list[dict[str, torch.Tensor]]] | None = None
     context = multiprocessing.get_context("spawn")  # no forked torch/OpenMP state
     with context.Pool(min(im.workers, im.teacher_episodes + im.dagger_episodes)) as pool:
         for k in range(im.dagger_rounds + 1):
@@ -184,15 +200,33 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
                    "episodes": count, "success_rate": float(np.mean([f["success"] for f in flights])),
                    "end_reasons": reasons, "labels": int(len(obs)), "fit_loss": loss,
                    "wall_clock_s": round(time.perf_counter() - t0, 1)}
+            selected = ""
+            if validation is not None:
+                row["validation_success_rate"] = validation_success(agent, validation, scaler)
+                row["wall_clock_s"] = round(time.perf_counter() - t0, 1)
+                selected = f", its refit {100 * row['validation_success_rate']:.1f}% on " \
+                           f"{im.select_episodes} validation landings"
+                if best is None or row["validation_success_rate"] >= best[0]:
+                    best = (row["validation_success_rate"], k,
+                            [{n: t.detach().clone() for n, t in a.state_dict().items()}
+                             for a in agent.actors])
             rounds.append(row)
             if progress:
                 print(f"imitation round {k} ({row['flown_by']}): {count} landings, "
                       f"C1 {100 * row['success_rate']:.0f}%, {row['labels']} labels, "
-                      f"fit loss {loss:.4f}, {row['wall_clock_s']:.0f} s", file=sys.stderr,
-                      flush=True)
+                      f"fit loss {loss:.4f}{selected}, {row['wall_clock_s']:.0f} s",
+                      file=sys.stderr, flush=True)
+    if validation is not None:
+        validation.close()
+    if best is not None:
+        for actor, state in zip(agent.actors, best[2], strict=True):
+            actor.load_state_dict(state)
     sync_actor_targets(agent)
     record = {"teacher": im.teacher, "teacher_settings": teacher_settings, "env_steps": env_steps,
               "episodes": im.teacher_episodes + im.dagger_rounds * im.dagger_episodes,
               "labels": int(len(obs)), "wall_clock_s": round(time.perf_counter() - t0, 1),
               "rounds": rounds}
+    if best is not None:
+        record["selected_round"] = best[1]
+        record["validation_episodes"] = im.select_episodes
     return {"obs": obs, "actions": act}, record

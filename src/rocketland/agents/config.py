@@ -206,6 +206,14 @@ class ImitationConfig:
     fit_batch_size: int = _f(256, "labels per fit step", lo=1, hi=65_536)
     workers: int = _f(2, "processes flying the teacher's landings (the solver is the cost)",
                       lo=1, hi=256)
+    select_episodes: int = _f(
+        0, "validation landings (deterministic, the task's own start distribution, seeds "
+        "rocketland.imitation.VALIDATION_SEED + i: none of the training, periodic-evaluation or "
+        "Table-2 evaluation starts) flown by the policy after every refit; the phase hands RL "
+        "the refit that met C1 most often (ties: the later round). 0 = the last refit. Why "
+        "(session 8): the last rounds' 40 learner flights read 88-95 % for three seeds whose "
+        "final refits landed 84-100 % of the Table-2 cases, so one round's flights cannot tell "
+        "the refits apart", lo=0, hi=100_000)
     bc_weight: float = _f(
         0.4, "weight w of the cloning term in the actor loss during RL, -Q / mean(abs Q) + "
         "w (pi(s) - a_teacher)^2 on a batch of labelled states: TD3+BC's 1/alpha with "
