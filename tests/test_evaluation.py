@@ -127,7 +127,7 @@ def test_a_trained_policy_file_goes_through_evaluate(tmp_path, capsys):
 def test_fig3_reads_the_dagger_rounds_beside_a_training_log(tmp_path):
     """Fig. 3's imitation panel: the learner's rounds come from the policy file next to the
     log (teacher round left out); a log without one gives None and the one-panel figure."""
-    from rocketland.plots import imitation_rounds, plot_training_curves
+    from rocketland.plots import imitation_rounds, imitation_validation, plot_training_curves
 
     log = tmp_path / "sd3_progress.csv"
     log.write_text("episode,global_step,episodic_return,episodic_length,success_rate\n"
@@ -143,6 +143,13 @@ def test_fig3_reads_the_dagger_rounds_beside_a_training_log(tmp_path):
     one = plot_training_curves({"sd3": [log]}, tmp_path / "one.png")
     (tmp_path / "sd3.json").write_text(json.dumps({"training": {"imitation": {"rounds": rounds}}}))
     two = plot_training_curves({"sd3": [log]}, tmp_path / "two.png")
-    for out in (one, two):
+    assert imitation_validation(log) is None  # a run without select_episodes
+    for r, v in zip(rounds, (0.1, 0.5, 0.8), strict=True):
+        r["validation_success_rate"] = v
+    (tmp_path / "sd3.json").write_text(json.dumps({"training": {"imitation": {"rounds": rounds}}}))
+    np.testing.assert_allclose(imitation_validation(log), [10.0, 50.0, 80.0])  # refits 0-2
+    three = plot_training_curves({"sd3": [log]}, tmp_path / "three.png")
+    for out in (one, two, three):
         assert out is not None and out.stat().st_size > 0
     assert (tmp_path / "two.png").stat().st_size > (tmp_path / "one.png").stat().st_size
+    assert (tmp_path / "three.png").stat().st_size > (tmp_path / "two.png").stat().st_size

@@ -149,10 +149,9 @@ def read_training_log(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def imitation_rounds(log_path: Path) -> np.ndarray | None:
-    """Learner C1 rate (%) in each DAgger round of the run that wrote ``log_path``, from the
-    policy file beside it (``NAME_progress.csv`` -> ``NAME.json``, a run's ``metrics.csv`` ->
-    ``policy.json``; its ``training.imitation.rounds``); None without an imitation phase."""
+def _imitation_record_rounds(log_path: Path) -> list[dict] | None:
+    """``training.imitation.rounds`` of the policy file beside ``log_path``
+    (``NAME_progress.csv`` -> ``NAME.json``, a run's ``metrics.csv`` -> ``policy.json``)."""
     import json
 
     log_path = Path(log_path)
@@ -162,8 +161,31 @@ def imitation_rounds(log_path: Path) -> np.ndarray | None:
         meta = log_path.with_name(log_path.name.replace("_progress", "")).with_suffix(".json")
     try:
         rounds = json.loads(meta.read_text())["training"]["imitation"]["rounds"]
-        rates = [100.0 * float(r["success_rate"]) for r in rounds if r.get("flown_by") == "learner"]
     except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return rounds if isinstance(rounds, list) else None
+
+
+def imitation_rounds(log_path: Path) -> np.ndarray | None:
+    """Learner C1 rate (%) in each DAgger round of the run that wrote ``log_path``, from the
+    policy file beside it (its ``training.imitation.rounds``); None without an imitation
+    phase."""
+    try:
+        rates = [100.0 * float(r["success_rate"]) for r in _imitation_record_rounds(log_path) or []
+                 if r.get("flown_by") == "learner"]
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    return np.asarray(rates) if rates else None
+
+
+def imitation_validation(log_path: Path) -> np.ndarray | None:
+    """C1 rate (%) of every refit on the validation landings (``imitation.select_episodes``),
+    refit 0 (after the teacher's flights) to the last; None where the run did not validate.
+    Refit k is the actor that flies DAgger round k + 1."""
+    try:
+        rates = [100.0 * float(r["validation_success_rate"])
+                 for r in _imitation_record_rounds(log_path) or []]
+    except (KeyError, TypeError, ValueError, AttributeError):
         return None
     return np.asarray(rates) if rates else None
 
@@ -182,10 +204,14 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
     """Fig. 3: episodic return against episodes, one line per algorithm (mean of its seeds,
     shaded min-max across seeds), smoothed with a moving average of ``window`` episodes. Runs
     that imitated a teacher first get a left panel: the learner's C1 rate in each DAgger round
-    (mean of the seeds, shaded min-max), the part of training the return curve does not show."""
+    (mean of the seeds, shaded min-max), the part of training the return curve does not show,
+    and, where the run validated its refits, the same actor's C1 rate on the validation
+    landings (dashed; one point more: the last refit, flown by no round)."""
     dagger = {algo: [r for r in map(imitation_rounds, files) if r is not None]
               for algo, files in logs.items()}
     dagger = {algo: runs for algo, runs in dagger.items() if runs}
+    validation = {algo: [v for v in map(imitation_validation, files) if v is not None]
+                  for algo, files in logs.items()}
     if dagger:
         fig, (ax_im, ax) = _figure(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [2, 3]})
     else:
@@ -213,6 +239,11 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
             n = min(len(r) for r in dagger[algo])
             _mean_and_spread(ax_im, np.arange(1, n + 1), np.array([r[:n] for r in dagger[algo]]),
                              label=algo, marker="o", color=color)
+        if validation.get(algo):  # refit k flies round k + 1; the last refit goes to RL
+            m = min(len(v) for v in validation[algo])
+            _mean_and_spread(ax_im, np.arange(1, m + 1), np.array([v[:m] for v in validation[algo]]),
+                             label=f"{algo}, validation landings", marker="s",
+                             linestyle="--", color=color, markersize=4)
         drawn = True
     if not drawn:
         import matplotlib.pyplot as plt
@@ -220,11 +251,11 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
         plt.close(fig)
         return None
     if dagger:
-        ax_im.set_xlabel("DAgger round")
+        ax_im.set_xlabel("DAgger round (the actor that flies it)")
         ax_im.set_ylabel("learner's landings meeting C1 (%)")
         ax_im.set_ylim(-2, 102)
         ax_im.grid(alpha=0.3)
-        ax_im.legend()
+        ax_im.legend(loc="lower right", fontsize="small")
         ax_im.set_title("imitation of the guidance baseline")
     ax.set_xlabel(x_key.replace("_", " ") + (" (RL phase)" if dagger else ""))
     ax.set_ylabel("episodic return")
