@@ -193,6 +193,9 @@ def main() -> None:
     sd3_fp32 = make_agent(obs_dim, act_dim, AgentConfig(
         algo="sd3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH), target_precision="fp32"),
         seed=0)
+    sd3_autograd = make_agent(obs_dim, act_dim, AgentConfig(
+        algo="sd3", batch_size=BATCH, hidden_sizes=(WIDTH, WIDTH), fused_update=False), seed=0)
+    sd3_training = "bf16" if sd3.train_dtype == torch.bfloat16 else "fp32"
     td3_default = make_agent(obs_dim, act_dim, AgentConfig(algo="td3", batch_size=BATCH,
                                                            hidden_sizes=(WIDTH, WIDTH)), seed=0)
     default_precision = str(td3_default.train_dtype)[6:]  # 'auto': bf16 on AMX/CUDA
@@ -260,8 +263,11 @@ def main() -> None:
     contenders = {
         "SD3 (a) authors' formulation, fp32": (lambda: authors.train(
             sd3.batch_to_tensors(buf.sample(BATCH, rng))), 6),
-        "SD3 ours (default: bf16 targets)": (lambda: sd3.update(buf.sample(BATCH, rng)), 20),
+        f"SD3 ours (default: bf16 tgt, {sd3_training} train)": (
+            lambda: sd3.update(buf.sample(BATCH, rng)), 20),
         "SD3 ours, fp32 targets": (lambda: sd3_fp32.update(buf.sample(BATCH, rng)), 10),
+        "SD3 ours, autograd fp32 training": (
+            lambda: sd3_autograd.update(buf.sample(BATCH, rng)), 20),
         "TD3 (b) Stable-Baselines3": (lambda: sb3.train(gradient_steps=1, batch_size=BATCH), 60),
         f"TD3 ours (default: {default_precision} training)": (
             lambda: td3_default.update(buf.sample(BATCH, rng)), 60),
@@ -299,7 +305,8 @@ def main() -> None:
         cpu_ratio = cpu_ms[refs[name[:3]]] / cpu_ms[name]
         print(f"{name:42s} {value:10.2f} {1e3 / value:10.1f} {ratio:8.2f}x "
               f"{cpu_ms[name]:8.2f} {cpu_ratio:11.2f}x")
-    sd3, td3_name = "SD3 ours (default: bf16 targets)", f"TD3 ours (default: {default_precision} training)"
+    sd3, td3_name = (f"SD3 ours (default: bf16 tgt, {sd3_training} train)",
+                     f"TD3 ours (default: {default_precision} training)")
     print(f"\nSD3 ours vs (a): {ms[refs['SD3']] / ms[sd3]:.2f}x (target >= 4x); TD3 ours vs "
           f"(b): {ms[refs['TD3']] / ms[td3_name]:.2f}x (target >= 2x) [CPU time: "
           f"{cpu_ms[refs['SD3']] / cpu_ms[sd3]:.2f}x, {cpu_ms[refs['TD3']] / cpu_ms[td3_name]:.2f}x]; "

@@ -187,9 +187,11 @@ def test_bf16_training_lowers_td_error_and_is_deterministic(fused_update):
     assert all(p.dtype == torch.float32 for p in a.actor.parameters())
 
 
-def test_bf16_training_is_td3_ddpg_only():
-    with pytest.raises(ValueError, match="train_precision"):
-        make_agent(OBS, ACT, _config("sd3", train_precision="bf16"), seed=0)
+def test_sd3_bf16_training_needs_the_hand_written_update():
+    with pytest.raises(ValueError, match="train_precision.*fused_update"):
+        make_agent(OBS, ACT, _config("sd3", train_precision="bf16", fused_update=False), seed=0)
+    plain = make_agent(OBS, ACT, _config("sd3", train_precision="auto", fused_update=False), seed=0)
+    assert plain.train_dtype == torch.float32 and not plain.fused
 
 
 @pytest.mark.parametrize("algo", ["td3", "ddpg"])
@@ -297,3 +299,72 @@ def test_bf16_relu_backward_through_the_bits_equals_threshold_backward():
     assert torch.equal(relu_backward(row, out),
                        torch.ops.aten.threshold_backward(row.expand_as(out), out, 0))
     assert (relu_backward(grad, out) == 0).sum() >= (out == 0).sum()  # the mask did apply
+
+
+@pytest.mark.parametrize("mode", ["plain", "teacher", "critic_only"])
+@pytest.mark.parametrize("hidden,actor_hidden", [((32, 24, 16), ()), ((16, 24), (40, 8))])
+def test_sd3_fused_update_equals_autograd_update(mode, hidden, actor_hidden):
+    """SD3's hand-written update (both pairs as stacked members) against the autograd one,
+    fp32: the same weights, optimiser moments and metrics after several updates, with the
+    TD3+BC cloning term and critic-only updates too."""
+    extra = {"hidden_sizes": hidden, "actor_hidden_sizes": actor_hidden, "num_noise_samples": 4}
+    fused = make_agent(OBS, ACT, _config("sd3", **extra), seed=3)
+    plain = make_agent(OBS, ACT, _config("sd3", fused_update=False, **extra), seed=3)
+    assert fused.fused and not plain.fused
+    rng = np.random.default_rng(5)
+    teacher = None if mode != "teacher" else {
+        "obs": rng.normal(size=(20, OBS)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (20, ACT)).astype(np.float32), "weight": 2.0}
+    for batch in _batches(6):
+        m_fused = fused.update(batch, teacher=teacher, update_actor=mode != "critic_only")
+        m_plain = plain.update(batch, teacher=teacher, update_actor=mode != "critic_only")
+    assert m_fused.keys() == m_plain.keys()
+    for key in m_fused:
+        torch.testing.assert_close(m_fused[key], m_plain[key], rtol=1e-4, atol=1e-6)
+    if mode != "critic_only":
+        _assert_states_close(fused, plain)
+        return
+    sf, sp = fused.state_tensors(), plain.state_tensors()  # as for TD3 above
+    extra = set(sf) - set(sp)
+    assert set(sp) <= set(sf) and all(k.startswith("optim.actors.") for k in extra)
+    assert all(not sf[k].any() for k in extra)
+    for key in sp:
+        torch.testing.assert_close(sf[key].float(), sp[key].float(), rtol=1e-4, atol=1e-6, msg=key)
+
+
+def test_sd3_bf16_update_stays_near_the_fp32_one():
+    """The default on an AMX CPU (train_precision 'auto' = bf16): from the same state (50
+    shared fp32 updates, so that Adam's step is not the sign-like first one) and batch, one
+    bf16 update moves the weights about as the fp32 update does (as the benchmark checks
+    for TD3)."""
+    def config(precision):
+        return _config("sd3", train_precision=precision, num_noise_samples=4, hidden_sizes=(64, 64))
+
+    warm = make_agent(OBS, ACT, config("fp32"), seed=2)
+    for batch in _batches(50, size=128, seed=4):
+        warm.update(batch)
+    state, fixed = warm.state_tensors(), _batches(1, size=128, seed=6)[0]
+    deltas = {}
+    for precision in ("fp32", "bf16"):
+        agent = make_agent(OBS, ACT, config(precision), seed=2)
+        agent.load_state_tensors(state)
+        if precision == "bf16":
+            assert agent.train_dtype == torch.bfloat16 and agent.fused
+        nets = [*agent.actors, *agent.critics]
+        before = torch.cat([p.detach().reshape(-1).clone() for n in nets for p in n.parameters()])
+        agent.update(fixed)
+        after = torch.cat([p.detach().reshape(-1) for n in nets for p in n.parameters()])
+        deltas[precision] = after - before
+    distance = float((deltas["bf16"] - deltas["fp32"]).norm() / deltas["fp32"].norm())
+    assert distance < 0.1, distance
+
+
+def test_sd3_fused_policy_file_round_trip(tmp_path):
+    agent = make_agent(OBS, ACT, _config("sd3", num_noise_samples=4), seed=1)
+    for batch in _batches(2):
+        agent.update(batch)
+    save_policy(agent, tmp_path, env_id="x", env_kwargs={}, action_low=-np.ones(ACT),
+                action_high=np.ones(ACT))
+    loaded = load_policy(tmp_path / "policy.json")
+    obs = np.random.default_rng(0).normal(size=(5, OBS)).astype(np.float32)
+    np.testing.assert_allclose(loaded.normalized(obs), agent.act(obs), atol=1e-6)

@@ -110,10 +110,11 @@ class AgentConfig:
         "matmuls with fp32 accumulation, fp32 master weights, loss and Adam; 'auto' = bf16 "
         "where the CPU has AMX-bf16 or on CUDA, else fp32 (in fp32 the update's matmuls "
         "alone leave too little room to beat SB3 by 2x, docs/agents.md Speed); 'fp32' keeps "
-        "SB3's arithmetic. SD3 trains in fp32 ('auto' and 'fp32' are accepted)",
+        "SB3's arithmetic. SD3 likewise (since session 9) on its hand-written update; its "
+        "autograd update (fused_update = false) trains in fp32",
         choices=("auto", "fp32", "bf16"))
     fused_update: bool = _f(
-        True, "DDPG/TD3: hand-written forward/backward (no autograd) on the critics stacked "
+        True, "DDPG/TD3/SD3: hand-written forward/backward (no autograd) on the critics stacked "
         "into batched matmuls, flat parameters, one fused Adam and one Polyak op per network "
         "group; false = the plain autograd update (same arithmetic up to rounding)")
     max_grad_norm: float = _f(

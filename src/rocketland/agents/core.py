@@ -484,9 +484,6 @@ class SD3Agent(OffPolicyAgent):
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
                  device: str | torch.device = "cpu", seed: int = 0):
         super().__init__(obs_dim, act_dim, config, device, seed)
-        if config.train_precision == "bf16":
-            raise ValueError("agent.train_precision = 'bf16' is for ddpg/td3 only; "
-                             "SD3 trains in fp32 (use 'auto' or 'fp32')")
         if config.importance_sampling and config.target_noise <= 0:
             raise ValueError("agent.importance_sampling needs agent.target_noise > 0")
         self.actors = [self._make_actor() for _ in range(2)]
@@ -501,6 +498,32 @@ class SD3Agent(OffPolicyAgent):
         self.critic_opt = _adam([p for c in self.critics for p in c.parameters()],
                                 config.critic_lr, self.device)
         self.target_dtype = resolve_precision(config.target_precision, self.device)
+        self.train_dtype = resolve_precision(config.train_precision, self.device)
+        # the hand-written update (both pairs at once, TD3's flat machinery) where the pairs
+        # step together and nothing else is asked of the gradients
+        self.fused = (config.fused_update and _fused_update_available()
+                      and config.batched_pair_targets and config.max_grad_norm == 0)
+        if not self.fused:  # the autograd update runs in fp32
+            if config.train_precision == "bf16":
+                raise ValueError("agent.train_precision = 'bf16' needs SD3's hand-written update "
+                                 "(agent.fused_update = true, batched_pair_targets = true, "
+                                 "max_grad_norm = 0); use 'auto' or 'fp32'")
+            self.train_dtype = torch.float32
+        if self.fused:
+            n_actor, n_critic = len(config.actor_widths), len(config.hidden_sizes) - 1
+            self.flat_actors = FlatParams(self.actors)
+            self.flat_actor_targets = FlatParams(self.actor_targets, with_grad=False)
+            self.flat_critics = FlatParams(self.critics)
+            self.flat_critic_targets = FlatParams(self.critic_targets, with_grad=False)
+            self.actors_fn = StackedActors(self.flat_actors, n_actor)
+            self.critics_fn = StackedCritics(self.flat_critics, n_critic)
+            self.flat_actor_opt = FlatAdam(self.actor_opt, [self.flat_actors])
+            self.flat_critic_opt = FlatAdam(self.critic_opt, [self.flat_critics])
+
+    def _after_load(self) -> None:
+        if self.fused:
+            self.flat_actor_opt.adopt_state()
+            self.flat_critic_opt.adopt_state()
 
     @torch.no_grad()
     def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
@@ -541,6 +564,8 @@ class SD3Agent(OffPolicyAgent):
         b = self.batch_to_tensors(batch)
         teacher_t = self.teacher_tensors(teacher)
         self.num_updates += 1
+        if self.fused:
+            return self._update_fused(b, teacher_t, update_actor)
         metrics: dict[str, torch.Tensor] = {}
         if self.cfg.batched_pair_targets:
             targets = self.target_values(b, (0, 1))
@@ -573,6 +598,56 @@ class SD3Agent(OffPolicyAgent):
             metrics["losses/actor2_loss"] = actor_losses[1].detach()
         return metrics
 
+    @torch.no_grad()
+    def _update_fused(self, b: dict[str, torch.Tensor], teacher: dict[str, Any] | None,
+                      update_actor: bool) -> Mapping[str, torch.Tensor]:
+        """The batched-pairs update above with the gradients written out by hand, both pairs
+        as stacked members in ``train_dtype``: L_c = sum_i mean((Q_i - y_i)^2) gives
+        dL/dQ_i = 2 (Q_i - y_i) / B; L_a = -sum_i mean(Q_i(s, pi_i(s))) gives dL/dQ_i = -1 / B
+        back through critic i (its weights not differentiated) to pi_i; with a ``teacher``,
+        TD3+BC's loss (``_actor_loss``) per actor."""
+        obs, actions, dtype = b["obs"], b["actions"], self.train_dtype
+        batch, n = obs.shape[0], 2
+        targets = self.target_values(b, (0, 1))  # [2, B]
+        q, acts = self.critics_fn.forward(obs, actions, dtype=dtype)
+        diff = q - targets
+        self.critics_fn.backward_weights(diff * (2.0 / batch), acts)
+        self.flat_critic_opt.step()
+        metrics = LazyMetrics({f"losses/qf{i + 1}_loss": (lambda i=i: diff[i].square().mean())
+                               for i in range(n)})
+        for i in range(n):
+            metrics.add(f"losses/qf{i + 1}_values", lambda i=i: q[i].mean())
+        if update_actor:
+            states = obs if teacher is None else torch.cat([obs, teacher["obs"]])
+            action_all, actor_acts = self.actors_fn.forward(states.expand(n, *states.shape), dtype)
+            pi = action_all[:, :batch]
+            q_pi, critic_acts = self.critics_fn.forward_low(
+                torch.stack([StackedCritics.low_input(obs, pi[i], dtype) for i in range(n)]))
+            if teacher is None:
+                d_q = torch.full((n, 1), -1.0 / batch, device=self.device)
+                d_action = self.critics_fn.backward_action(d_q, critic_acts)
+                scale = residual = None
+            else:  # the Q scale 1 / mean|Q| (per actor) is detached in _actor_loss
+                scale = 1.0 / q_pi.abs().mean(1, keepdim=True).clamp_min(1e-6)  # [2, 1]
+                d_action = self.critics_fn.backward_action(-scale / batch, critic_acts)
+                residual = action_all[:, batch:] - teacher["actions"]
+                d_action = torch.cat(
+                    [d_action, residual * (2.0 * teacher["weight"] / residual[0].numel())], 1)
+            self.actors_fn.backward_weights(d_action, action_all, actor_acts)
+            self.flat_actor_opt.step()
+
+            def actor_loss(i: int) -> torch.Tensor:
+                if teacher is None:
+                    return -q_pi[i].mean()
+                return (-scale[i, 0] * q_pi[i].mean()
+                        + teacher["weight"] * residual[i].square().mean())
+
+            metrics.add("losses/actor_loss", lambda: actor_loss(0))
+            metrics.add("losses/actor2_loss", lambda: actor_loss(1))
+        self.flat_critic_targets.lerp_from(self.flat_critics, self.cfg.tau)
+        self.flat_actor_targets.lerp_from(self.flat_actors, self.cfg.tau)
+        return metrics
+
     def _soft_update_pair(self, i: int) -> None:
         polyak_update(self.critic_targets[i], self.critics[i], self.cfg.tau)
         polyak_update(self.actor_targets[i], self.actors[i], self.cfg.tau)
@@ -590,8 +665,11 @@ class SD3Agent(OffPolicyAgent):
         return {"actors": self.actor_opt, "critics": self.critic_opt}
 
     def policy_modules(self) -> dict[str, torch.nn.Module]:
-        return {"actor1": self.actors[0], "actor2": self.actors[1],
+        mods = {"actor1": self.actors[0], "actor2": self.actors[1],
                 "critic1": self.critics[0], "critic2": self.critics[1]}
+        if self.fused:  # weights that alias flat buffers cannot be saved as they are
+            return {name: copy.deepcopy(m) for name, m in mods.items()}
+        return mods
 
 
 @torch.no_grad()

@@ -638,3 +638,18 @@ class StackedActors:
             acts.append(x)
         action = torch.baddbmm(st("out.bias").unsqueeze(1), x, st("out.weight").transpose(1, 2))
         return action.float().tanh_(), acts
+
+    def backward_weights(self, d_action: torch.Tensor, action: torch.Tensor,
+                         acts: list[torch.Tensor]) -> None:
+        """dL/dtheta of every member into the flat (fp32) gradient buffer, given dL/da
+        [n, B, A] and what :meth:`forward` returned (``p`` must be a :class:`FlatParams`
+        with gradients); :meth:`FlatActor.backward_weights` with batched products."""
+        dtype = acts[-1].dtype
+        st, gr = self.p.cast(dtype), self.p.stacked_grad
+        dz = torch.ops.aten.tanh_backward(d_action, action).to(dtype)
+        for layer in range(len(self.layers) - 1, -1, -1):
+            w_name, b_name = self.layers[layer]
+            gr(w_name).copy_(torch.bmm(dz.transpose(1, 2), acts[layer]))
+            gr(b_name).copy_(dz.sum(1))
+            if layer > 0:
+                dz = relu_backward(torch.bmm(dz, st(w_name)), acts[layer])
