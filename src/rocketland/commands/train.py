@@ -79,12 +79,13 @@ def run(args: argparse.Namespace) -> int:
         validate(cfg.run)
         trainer = Trainer(cfg, args.run_dir, progress=progress)
     cfg = trainer.cfg
-    precision = getattr(trainer.agent, "target_dtype", None)
+    agent = trainer.agent
+    arithmetic = "" if not hasattr(agent, "target_dtype") else (
+        f", {cfg.agent.algo.upper()} targets in {str(agent.target_dtype)[6:]}, gradient steps in "
+        f"{str(agent.train_dtype)[6:]} ({'hand-written' if agent.fused else 'autograd'})")
     print(f"rocketland train: {cfg.agent.algo} on {cfg.run.env_id}, seed {cfg.run.seed}, "
           f"{cfg.run.total_steps} steps, device {trainer.device}, {trainer.num_threads} torch "
-          f"threads" + (f", {cfg.agent.algo.upper()} targets in {str(precision).replace('torch.', '')}"
-                        if precision is not None else "") + f" -> {args.run_dir}",
-          file=sys.stderr)
+          f"threads{arithmetic} -> {args.run_dir}", file=sys.stderr)
     try:
         summary = trainer.train()
     except KeyboardInterrupt:
