@@ -93,6 +93,7 @@ class OffPolicyAgent:
         self.num_updates = 0
         self.actors: list[Actor] = []
         self.critics: list[Critic] = []
+        self.fused = False  # the hand-written update on flat weights (TD3/DDPG/SD3 set it)
 
     # --- building blocks -------------------------------------------------------------------
     def _make_actor(self) -> Actor:
@@ -131,6 +132,25 @@ class OffPolicyAgent:
         scale = 1.0 / q.detach().abs().mean().clamp_min(1e-6)
         cloning = F.mse_loss(actor(teacher["obs"]), teacher["actions"])
         return -scale * q.mean() + teacher["weight"] * cloning
+
+    @staticmethod
+    def _actor_loss_grads(q_pi: torch.Tensor, teacher_pi: torch.Tensor | None,
+                          teacher: dict[str, Any] | None):
+        """:meth:`_actor_loss` differentiated by hand, per stacked actor: given Q(s, pi(s))
+        [n, B] and (with a ``teacher``) pi(s_t) [n, N, A], returns dL/dQ [n, 1] (broadcast
+        over the batch), dL/dpi(s_t) [n, N, A] (or None) and a function i -> actor i's loss.
+        -mean Q gives -1 / B; TD3+BC's -Q / mean|Q| (scale detached) -scale / B, and its
+        cloning term w mean (pi(s_t) - a_t)^2 gives 2 w (pi(s_t) - a_t) / (N A)."""
+        batch = q_pi.shape[1]
+        if teacher is None:
+            return (torch.full((q_pi.shape[0], 1), -1.0 / batch, device=q_pi.device), None,
+                    lambda i: -q_pi[i].mean())
+        scale = 1.0 / q_pi.abs().mean(1, keepdim=True).clamp_min(1e-6)  # [n, 1]
+        residual = teacher_pi - teacher["actions"]
+        d_teacher = residual * (2.0 * teacher["weight"] / teacher["actions"].numel())
+        return (-scale / batch, d_teacher,
+                lambda i: -scale[i, 0] * q_pi[i].mean()
+                + teacher["weight"] * residual[i].square().mean())
 
     def batch_to_tensors(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
@@ -190,7 +210,11 @@ class OffPolicyAgent:
         return out
 
     def _after_load(self) -> None:
-        """Hook: re-bind flat optimiser state after ``optimizer.load_state_dict``."""
+        """Re-bind the hand-written update's flat optimiser state after
+        ``optimizer.load_state_dict``."""
+        if self.fused:
+            self.flat_actor_opt.adopt_state()
+            self.flat_critic_opt.adopt_state()
 
     def load_policy_weights(self, networks: dict[str, torch.nn.Module]) -> list[str]:
         """Warm start from a loaded policy's networks (``LoadedPolicy.nets``, named as
@@ -290,11 +314,6 @@ class TD3Agent(OffPolicyAgent):
             self.actor_pair_fn = StackedActors(
                 SharedCast([self.flat_actor, self.flat_actor_target], self.train_dtype), n_actor)
 
-    def _after_load(self) -> None:
-        if self.fused:
-            self.flat_actor_opt.adopt_state()
-            self.flat_critic_opt.adopt_state()
-
     def _clip(self, nets: list[torch.nn.Module]) -> None:
         if self.cfg.max_grad_norm > 0:
             for net in nets:
@@ -391,22 +410,15 @@ class TD3Agent(OffPolicyAgent):
         else:
             action, actor_acts = pi if pi is not None else self.actor_fn.forward(obs, dtype)
         q_pi, critic_acts = self.critics_fn.forward(obs, action, first, dtype)
-        if teacher is None:
-            d_q = torch.full((1, 1), -1.0 / batch, device=self.device)
-        else:  # the Q scale 1 / mean|Q| is detached in _actor_loss: a constant here
-            scale = 1.0 / q_pi.abs().mean().clamp_min(1e-6)
-            d_q = (-scale / batch).reshape(1, 1)
+        d_q, d_teacher, loss = self._actor_loss_grads(
+            q_pi, None if teacher is None else action_all[None, batch:], teacher)
         d_action = self.critics_fn.backward_action(d_q, critic_acts, first)[0]
         if teacher is not None:
-            residual = action_all[batch:] - teacher["actions"]
-            d_action = torch.cat([d_action, residual * (2.0 * teacher["weight"] / residual.numel())])
-            action = action_all
+            d_action, action = torch.cat([d_action, d_teacher[0]]), action_all
         self.actor_fn.backward_weights(d_action, action, actor_acts)
         self._clip([self.actor])
         self.flat_actor_opt.step()
-        if teacher is None:
-            return lambda: -q_pi.mean()
-        return lambda: -scale * q_pi.mean() + teacher["weight"] * residual.square().mean()
+        return lambda: loss(0)
 
     @torch.no_grad()
     def _soft_update_fused(self) -> None:
@@ -473,7 +485,7 @@ class TD3Agent(OffPolicyAgent):
     def policy_modules(self) -> dict[str, torch.nn.Module]:
         # a copy: with the fused update the weights are views of one flat buffer, and
         # safetensors refuses tensors that share memory
-        return {"actor": copy.deepcopy(self.actor) if self.fused else self.actor}
+        return {"actor": self.actor}
 
 
 class SD3Agent(OffPolicyAgent):
@@ -519,11 +531,6 @@ class SD3Agent(OffPolicyAgent):
             self.critics_fn = StackedCritics(self.flat_critics, n_critic)
             self.flat_actor_opt = FlatAdam(self.actor_opt, [self.flat_actors])
             self.flat_critic_opt = FlatAdam(self.critic_opt, [self.flat_critics])
-
-    def _after_load(self) -> None:
-        if self.fused:
-            self.flat_actor_opt.adopt_state()
-            self.flat_critic_opt.adopt_state()
 
     @torch.no_grad()
     def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
@@ -623,27 +630,15 @@ class SD3Agent(OffPolicyAgent):
             pi = action_all[:, :batch]
             q_pi, critic_acts = self.critics_fn.forward_low(
                 torch.stack([StackedCritics.low_input(obs, pi[i], dtype) for i in range(n)]))
-            if teacher is None:
-                d_q = torch.full((n, 1), -1.0 / batch, device=self.device)
-                d_action = self.critics_fn.backward_action(d_q, critic_acts)
-                scale = residual = None
-            else:  # the Q scale 1 / mean|Q| (per actor) is detached in _actor_loss
-                scale = 1.0 / q_pi.abs().mean(1, keepdim=True).clamp_min(1e-6)  # [2, 1]
-                d_action = self.critics_fn.backward_action(-scale / batch, critic_acts)
-                residual = action_all[:, batch:] - teacher["actions"]
-                d_action = torch.cat(
-                    [d_action, residual * (2.0 * teacher["weight"] / residual[0].numel())], 1)
+            d_q, d_teacher, loss = self._actor_loss_grads(
+                q_pi, None if teacher is None else action_all[:, batch:], teacher)
+            d_action = self.critics_fn.backward_action(d_q, critic_acts)
+            if teacher is not None:
+                d_action = torch.cat([d_action, d_teacher], 1)
             self.actors_fn.backward_weights(d_action, action_all, actor_acts)
             self.flat_actor_opt.step()
-
-            def actor_loss(i: int) -> torch.Tensor:
-                if teacher is None:
-                    return -q_pi[i].mean()
-                return (-scale[i, 0] * q_pi[i].mean()
-                        + teacher["weight"] * residual[i].square().mean())
-
-            metrics.add("losses/actor_loss", lambda: actor_loss(0))
-            metrics.add("losses/actor2_loss", lambda: actor_loss(1))
+            metrics.add("losses/actor_loss", lambda: loss(0))
+            metrics.add("losses/actor2_loss", lambda: loss(1))
         self.flat_critic_targets.lerp_from(self.flat_critics, self.cfg.tau)
         self.flat_actor_targets.lerp_from(self.flat_actors, self.cfg.tau)
         return metrics
@@ -665,11 +660,8 @@ class SD3Agent(OffPolicyAgent):
         return {"actors": self.actor_opt, "critics": self.critic_opt}
 
     def policy_modules(self) -> dict[str, torch.nn.Module]:
-        mods = {"actor1": self.actors[0], "actor2": self.actors[1],
+        return {"actor1": self.actors[0], "actor2": self.actors[1],
                 "critic1": self.critics[0], "critic2": self.critics[1]}
-        if self.fused:  # weights that alias flat buffers cannot be saved as they are
-            return {name: copy.deepcopy(m) for name, m in mods.items()}
-        return mods
 
 
 @torch.no_grad()

@@ -53,7 +53,9 @@ def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
     """Write ``run_dir/STEM.safetensors`` and ``run_dir/STEM.json`` (with ``training``, the
     record of how it was trained, when given); returns the json path."""
     run_dir = Path(run_dir)
-    tensors = {f"{name}.{k}": v.detach().cpu()
+    # cloned: a hand-written-update agent's weights are views of shared flat buffers, which
+    # safetensors will not write as they are
+    tensors = {f"{name}.{k}": v.detach().cpu().clone()
                for name, module in agent.policy_modules().items()
                for k, v in module.state_dict().items()}
     atomic_save_safetensors(tensors, run_dir / f"{stem}.safetensors")
