@@ -198,23 +198,22 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
             reasons = dict(collections.Counter(f["end_reason"] for f in flights))
             row = {"round": k, "flown_by": "teacher" if k == 0 else "learner",
                    "episodes": count, "success_rate": float(np.mean([f["success"] for f in flights])),
-                   "end_reasons": reasons, "labels": int(len(obs)), "fit_loss": loss,
-                   "wall_clock_s": round(time.perf_counter() - t0, 1)}
-            selected = ""
+                   "end_reasons": reasons, "labels": int(len(obs)), "fit_loss": loss}
+            validated = ""
             if validation is not None:
                 row["validation_success_rate"] = validation_success(agent, validation, scaler)
-                row["wall_clock_s"] = round(time.perf_counter() - t0, 1)
-                selected = f", its refit {100 * row['validation_success_rate']:.1f}% on " \
-                           f"{im.select_episodes} validation landings"
+                validated = f", its refit {100 * row['validation_success_rate']:.1f}% on " \
+                            f"{im.select_episodes} validation landings"
                 if best is None or row["validation_success_rate"] >= best[0]:
                     best = (row["validation_success_rate"], k,
                             [{n: t.detach().clone() for n, t in a.state_dict().items()}
                              for a in agent.actors])
+            row["wall_clock_s"] = round(time.perf_counter() - t0, 1)
             rounds.append(row)
             if progress:
                 print(f"imitation round {k} ({row['flown_by']}): {count} landings, "
                       f"C1 {100 * row['success_rate']:.0f}%, {row['labels']} labels, "
-                      f"fit loss {loss:.4f}{selected}, {row['wall_clock_s']:.0f} s",
+                      f"fit loss {loss:.4f}{validated}, {row['wall_clock_s']:.0f} s",
                       file=sys.stderr, flush=True)
     if validation is not None:
         validation.close()

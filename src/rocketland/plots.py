@@ -166,28 +166,29 @@ def _imitation_record_rounds(log_path: Path) -> list[dict] | None:
     return rounds if isinstance(rounds, list) else None
 
 
+def _round_rates(log_path: Path, key: str, learner_only: bool) -> np.ndarray | None:
+    """``key`` of every round (or of the learner's rounds) of the imitation record beside
+    ``log_path``, in %; None where the record or the key is missing."""
+    try:
+        rates = [100.0 * float(r[key]) for r in _imitation_record_rounds(log_path) or []
+                 if not learner_only or r.get("flown_by") == "learner"]
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    return np.asarray(rates) if rates else None
+
+
 def imitation_rounds(log_path: Path) -> np.ndarray | None:
     """Learner C1 rate (%) in each DAgger round of the run that wrote ``log_path``, from the
     policy file beside it (its ``training.imitation.rounds``); None without an imitation
     phase."""
-    try:
-        rates = [100.0 * float(r["success_rate"]) for r in _imitation_record_rounds(log_path) or []
-                 if r.get("flown_by") == "learner"]
-    except (KeyError, TypeError, ValueError, AttributeError):
-        return None
-    return np.asarray(rates) if rates else None
+    return _round_rates(log_path, "success_rate", learner_only=True)
 
 
 def imitation_validation(log_path: Path) -> np.ndarray | None:
     """C1 rate (%) of every refit on the validation landings (``imitation.select_episodes``),
     refit 0 (after the teacher's flights) to the last; None where the run did not validate.
     Refit k is the actor that flies DAgger round k + 1."""
-    try:
-        rates = [100.0 * float(r["validation_success_rate"])
-                 for r in _imitation_record_rounds(log_path) or []]
-    except (KeyError, TypeError, ValueError, AttributeError):
-        return None
-    return np.asarray(rates) if rates else None
+    return _round_rates(log_path, "validation_success_rate", learner_only=False)
 
 
 def _mean_and_spread(ax, x: np.ndarray, runs: np.ndarray, **line_kw) -> str:
