@@ -314,13 +314,22 @@ def rk4_step(x, control, dt, substeps, p, out):
         out[j] = y[j]
 
 
-def _rk4_batch_impl(states, controls, dt, substeps, p, out):
-    for i in prange(states.shape[0]):
+# Two functions, not one compiled twice: Numba's on-disk cache is keyed by the Python
+# function (name and line), not by the ``parallel`` flag, so one function jitted both ways
+# made the serial dispatcher load the threaded machine code from the cache (~0.3-1 ms per call
+# for N = 1 instead of ~1.5 us).
+@njit(cache=True)
+def rk4_batch_serial(states, controls, dt, substeps, p, out):
+    """:func:`rk4_step` for N rockets, one after another."""
+    for i in range(states.shape[0]):
         rk4_step(states[i], controls[i], dt, substeps, p, out[i])
 
 
-rk4_batch_serial = njit(cache=True)(_rk4_batch_impl)
-rk4_batch_parallel = njit(cache=True, parallel=True)(_rk4_batch_impl)
+@njit(cache=True, parallel=True)
+def rk4_batch_parallel(states, controls, dt, substeps, p, out):
+    """:func:`rk4_step` for N rockets on Numba's thread pool (same arithmetic per rocket)."""
+    for i in prange(states.shape[0]):
+        rk4_step(states[i], controls[i], dt, substeps, p, out[i])
 
 
 @njit(cache=True)
