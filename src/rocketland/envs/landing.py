@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from rocketland.envs import fast_single
 from rocketland.envs.config import LandingConfig
 from rocketland.envs.task import ACTION_DIM, END_REASONS, LandingTask, validate_actions
 
@@ -69,6 +70,10 @@ class RocketLandingEnv(gym.Env):
     ``render_mode="rgb_array"`` draws a 3-D view of the rocket, its thrust and its track.
 
     Every step's ``info["state"]`` reports the true state under the ``initial_state`` keys.
+
+    A step on which the episode goes on is one compiled call (:mod:`rocketland.envs.fast_single`);
+    the step that ends it runs through the batched :class:`~rocketland.envs.task.LandingTask`
+    the vector env uses. Transitions equal the vector env's (tested bit for bit).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -84,7 +89,9 @@ class RocketLandingEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         bound = self.task.obs_bound
         self.observation_space = spaces.Box(-bound, bound, (self.task.obs_dim,), np.float32)
-        self._state: np.ndarray | None = None
+        self._params = self.task.model.params
+        self._constants = fast_single.pack_constants(self.config, float(bound))
+        self._state: np.ndarray | None = None  # (1, 14)
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
         self._propellant_used = 0.0
@@ -113,13 +120,44 @@ class RocketLandingEnv(gym.Env):
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
         self._track = [state[0:3].copy()]
-        obs = self.task.observe(self._state, self._prev_action)[0]
-        return obs, self._info()
+        obs = np.empty(self.task.obs_dim, dtype=np.float32)
+        euler_deg = np.empty(3)
+        fast_single.observe_reset(state, self._constants, obs, euler_deg)
+        return obs, self._fast_info(state, euler_deg)
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        a = validate_actions(action, 1)
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (ACTION_DIM,):
+            a = validate_actions(action, 1)[0]  # (1, 3) is accepted; other shapes raise
+        state = self._state[0]
+        nxt = np.empty(14)
+        obs = np.empty(self.task.obs_dim, dtype=np.float32)
+        terms = np.empty(len(fast_single.TERM_NAMES))
+        euler_deg = np.empty(3)
+        code = fast_single.step_single(state, a, self._steps, self._params, self._constants,
+                                       nxt, obs, terms, euler_deg)
+        if code == fast_single.INVALID_ACTION:
+            raise ValueError("action must be finite (no NaN or inf); allowed range [-1, 1]")
+        if code != fast_single.FLYING:
+            return self._task_step(a)
+        mass_before = state[13]
+        self._state = nxt[None, :]
+        self._prev_action = np.clip(a, -1.0, 1.0)[None, :]
+        self._steps += 1
+        if self.render_mode is not None:
+            self._track.append(nxt[0:3].copy())
+            self._last_thrust = self.config.vehicle.action_to_control(self._prev_action[0])
+        values = terms.tolist()
+        info = self._fast_info(nxt, euler_deg)
+        info["reward_terms"] = dict(zip(fast_single.TERM_NAMES, values, strict=True))
+        info["propellant_used_step"] = float(mass_before - nxt[13])
+        return obs, sum(values), False, False, info
+
+    def _task_step(self, a: np.ndarray):
+        """The step through the batched task (touchdown or another end of the episode)."""
+        a = a[None, :]
         mass_before = self._state[0, 13]
         nxt, reward, terms, terminated, outcome = self.task.step(self._state, a, np.array([self._steps]))
         self._state = nxt
@@ -134,6 +172,15 @@ class RocketLandingEnv(gym.Env):
         if terminated[0]:
             info.update(self._episode_outcome(outcome))
         return obs, float(reward[0]), bool(terminated[0]), False, info
+
+    def _fast_info(self, state: np.ndarray, euler_deg: np.ndarray) -> dict:
+        """:meth:`_info` from a state (14,) and its Euler angles (deg), without the batched
+        conversions."""
+        return {"state": {"position": state[0:3].copy(), "velocity": state[3:6].copy(),
+                          "euler_deg": euler_deg, "angular_velocity": state[10:13].copy(),
+                          "mass": float(state[13])},
+                "time": self._steps * self.config.dt,
+                "propellant_used": float(self._start_mass - state[13])}
 
     def _info(self) -> dict:
         s = self.task.state_dict(self._state)
