@@ -153,3 +153,47 @@ def test_fig3_reads_the_dagger_rounds_beside_a_training_log(tmp_path):
         assert out is not None and out.stat().st_size > 0
     assert (tmp_path / "two.png").stat().st_size > (tmp_path / "one.png").stat().st_size
     assert (tmp_path / "three.png").stat().st_size > (tmp_path / "two.png").stat().st_size
+
+
+def _same_results(a, b) -> None:
+    assert json.dumps(evaluation.to_jsonable_result(a)) == json.dumps(evaluation.to_jsonable_result(b))
+    for name in a.trajectories:
+        for x, y in zip(a.trajectories[name], b.trajectories[name], strict=True):
+            for key in x:
+                np.testing.assert_array_equal(x[key], y[key])
+
+
+def test_batched_policy_evaluation_equals_the_sequential_path():
+    """All cases in one vector env with one batched forward per step: every record and
+    trajectory equals flying the cases one by one through the single env (both SD3 rules)."""
+    cases = evaluation.evaluation_cases(4, seed=5)
+    higher = evaluation.make_controller("sd3")
+    higher.name = "sd3_higher_critic"
+    higher.policy.action_selection = "higher_critic"
+    controllers = [evaluation.make_controller("sd3"), higher, evaluation.make_controller("ddpg")]
+    optimal = [4000.0, 4100.0, np.nan, 4200.0]
+    batched = evaluation.evaluate(controllers, cases, seed=5, progress=False, optimal=optimal)
+    sequential = evaluation.evaluate(controllers, cases, seed=5, progress=False, optimal=optimal, batched=False)
+    _same_results(batched, sequential)
+
+
+def test_row_exact_policy_falls_back_to_one_row_calls_for_other_callables():
+    calls = []
+
+    def policy(obs):
+        calls.append(len(obs))
+        return np.tanh(obs[:, :3]).astype(np.float32)
+
+    rows = evaluation.RowExactPolicy(policy)
+    obs = np.random.default_rng(0).normal(size=(5, 24)).astype(np.float32)
+    np.testing.assert_array_equal(rows(obs), policy(obs))
+    np.testing.assert_array_equal(rows(obs), policy(obs))
+    assert set(calls) == {1, 5}
+
+
+def test_guidance_cases_in_a_process_pool_equal_the_sequential_path():
+    cases = evaluation.evaluation_cases(2, seed=0)
+    pooled = evaluation.evaluate(["gfold"], cases, progress=False, workers=2)
+    sequential = evaluation.evaluate(["gfold"], cases, progress=False, batched=False)
+    _same_results(pooled, sequential)
+    assert pooled.optimal == sequential.optimal

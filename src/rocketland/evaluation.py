@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections import Counter
 from dataclasses import dataclass, field
 from importlib import resources
@@ -72,6 +73,94 @@ class PolicyController:
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return np.asarray(self.policy(np.asarray(obs, dtype=np.float32)[None, :]))[0]
+
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Actions for N observations at once, each row equal bit for bit to :meth:`act` on
+        that row alone (see :class:`RowExactPolicy`)."""
+        if getattr(self, "_row_exact", None) is None:
+            self._row_exact = RowExactPolicy(self.policy)
+        return self._row_exact(np.asarray(obs, dtype=np.float32))
+
+
+class RowExactPolicy:
+    """A :class:`~rocketland.agents.policy.LoadedPolicy` on N rows with one batched forward
+    whose every row equals the one-row call ``policy(obs[i:i + 1])`` bit for bit.
+
+    PyTorch's CPU matmul rounds differently for one row (a matrix-vector product) and for
+    many (a matrix-matrix product): ~1e-5 in the actions, enough to move a landing after a few
+    hundred steps. Here each layer is a batch of one-row products (``bmm`` over the weight
+    expanded along the batch, which runs the one-row kernel per row), and the one-output
+    layers of the critics (SD3's ``higher_critic`` rule) are taken row by row. The first batch
+    of every size is checked against one-row calls; should a build of PyTorch round them
+    differently, the policy is called row by row from then on (exact, slower).
+    """
+
+    def __init__(self, policy: Any):
+        self.policy = policy
+        self._checked: dict[int, bool] = {}
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.ascontiguousarray(obs, dtype=np.float32)
+        n = obs.shape[0]
+        if n not in self._checked:
+            rows = np.concatenate([np.asarray(self.policy(obs[i:i + 1])) for i in range(n)])
+            try:
+                batched = self._batched(obs)
+                self._checked[n] = bool(np.array_equal(batched, rows))
+            except (AttributeError, KeyError, TypeError, RuntimeError):  # not an MLP policy file
+                self._checked[n] = False
+            return rows
+        if not self._checked[n]:
+            return np.concatenate([np.asarray(self.policy(obs[i:i + 1])) for i in range(n)])
+        return self._batched(obs)
+
+    def _batched(self, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        p = self.policy
+        with torch.no_grad():
+            x = torch.as_tensor(obs)
+            if p.algo == "sd3":
+                a1 = _actor_rows(p.nets["actor1"], x)
+                if p.action_selection == "first_actor":
+                    action = a1
+                else:
+                    a2 = _actor_rows(p.nets["actor2"], x)
+                    q1 = _critic_rows(p.nets["critic1"], x, a1)
+                    q2 = _critic_rows(p.nets["critic2"], x, a2)
+                    action = torch.where((q1 >= q2).unsqueeze(-1), a1, a2)
+            else:
+                action = _actor_rows(p.nets["actor"], x)
+            a = action.numpy()
+        return (p.low + (a + 1.0) * 0.5 * (p.high - p.low)).astype(np.float32)
+
+
+def _linear_rows(layer: Any, x: Any) -> Any:
+    """``layer(x)`` computed as N one-row products (rounding as ``layer(x[i:i + 1])``)."""
+    import torch
+    import torch.nn.functional as F
+
+    if layer.out_features == 1:
+        return torch.stack([F.linear(row, layer.weight, layer.bias) for row in x])
+    y = torch.bmm(x.unsqueeze(1), layer.weight.t().expand(x.shape[0], -1, -1)).squeeze(1)
+    return y if layer.bias is None else y + layer.bias
+
+
+def _actor_rows(net: Any, x: Any) -> Any:
+    import torch
+
+    for layer in net.hidden:
+        x = torch.relu(_linear_rows(layer, x))
+    return torch.tanh(_linear_rows(net.out, x))
+
+
+def _critic_rows(net: Any, obs: Any, act: Any) -> Any:
+    import torch
+
+    x = torch.relu(_linear_rows(net.obs_in, obs) + _linear_rows(net.act_in, act))
+    for layer in net.hidden:
+        x = torch.relu(_linear_rows(layer, x))
+    return _linear_rows(net.out, x).squeeze(-1)
 
 
 @dataclass
@@ -195,28 +284,11 @@ def run_episode(controller: Controller, case: dict, env: gym.Env | None = None) 
         times.append(info["time"])
         states.append(_flat_state(info["state"]))
         actions.append(np.clip(action, -1, 1))
-    final = info["state"]
     if terminated:
         success, success_5m, reason = info["success"], info["success_5m"], info["end_reason"]
     else:
         success, success_5m, reason = False, False, "time_limit"
-    record = {
-        "initial_state": case,
-        "success": bool(success),
-        "success_5m": bool(success_5m),
-        "end_reason": reason,
-        "touched_down": reason.startswith("landed"),
-        "landing_point": [float(final["position"][0]), float(final["position"][2])],
-        "landing_error": float(np.hypot(final["position"][0], final["position"][2])),
-        "touchdown_velocity": [float(x) for x in final["velocity"]],
-        "final_euler_deg": [float(x) for x in final["euler_deg"]],
-        "propellant_kg": float(case["mass"] - final["mass"]),
-        "flight_time": float(info["time"]),
-        "steps": steps,
-        "episode_return": float(total),
-        "reward_terms_sum": sums,
-        "reward_terms_mean": {k: v / max(steps, 1) for k, v in sums.items()},
-    }
+    record = _episode_record(case, states[-1], success, success_5m, reason, info["time"], steps, total, sums)
     trajectory = {"time": np.asarray(times), "state": np.asarray(states),
                   "action": np.asarray(actions).reshape(-1, 3)}
     return Episode(record, trajectory)
@@ -224,6 +296,150 @@ def run_episode(controller: Controller, case: dict, env: gym.Env | None = None) 
 
 def _flat_state(s: dict) -> np.ndarray:
     return np.concatenate([s["position"], s["velocity"], s["euler_deg"], s["angular_velocity"], [s["mass"]]])
+
+
+def _flat_states(states: np.ndarray) -> np.ndarray:
+    """:func:`_flat_state` of (N, 14) physics states, one row each."""
+    euler_deg = LandingTask.state_dict(states)["euler_deg"]
+    return np.concatenate([states[:, 0:6], euler_deg, states[:, 10:14]], axis=1)
+
+
+def _episode_record(case: dict, final: np.ndarray, success: bool, success_5m: bool, reason: str,
+                    flight_time: float, steps: int, total: float, sums: dict[str, float]) -> dict:
+    """One episode's record from its final flat state (:func:`_flat_state`)."""
+    return {
+        "initial_state": case,
+        "success": bool(success),
+        "success_5m": bool(success_5m),
+        "end_reason": reason,
+        "touched_down": reason.startswith("landed"),
+        "landing_point": [float(final[0]), float(final[2])],
+        "landing_error": float(np.hypot(final[0], final[2])),
+        "touchdown_velocity": [float(x) for x in final[3:6]],
+        "final_euler_deg": [float(x) for x in final[6:9]],
+        "propellant_kg": float(case["mass"] - final[12]),
+        "flight_time": float(flight_time),
+        "steps": steps,
+        "episode_return": float(total),
+        "reward_terms_sum": sums,
+        "reward_terms_mean": {k: v / max(steps, 1) for k, v in sums.items()},
+    }
+
+
+def _case_vector_env_class():
+    from rocketland.envs import RocketLandingVectorEnv
+
+    class CaseVectorEnv(RocketLandingVectorEnv):
+        """The vector env with env i started at case i, and each env's last state kept from
+        before an autoreset (``final_states``)."""
+
+        def __init__(self, starts: np.ndarray, **kwargs: Any):
+            self._starts = starts
+            self._first_reset = True
+            super().__init__(len(starts), seed=0, **kwargs)
+            self.final_states = np.zeros_like(starts)
+
+        def _reset_one(self, i: int) -> None:
+            if not self._first_reset:
+                self.final_states[i] = self._states[i]
+            super()._reset_one(i)
+            if self._first_reset:
+                self._states[i] = self._starts[i]
+
+        def reset(self, **kwargs: Any):
+            self._first_reset = True
+            out = super().reset(**kwargs)
+            self._first_reset = False
+            return out
+
+    return CaseVectorEnv
+
+
+def fly_batched(controller: PolicyController, cases: list[dict], progress: Any = None) -> list[Episode]:
+    """Fly every case at once in the vector env, one batched policy forward per step.
+
+    Each episode equals :func:`run_episode`'s for the same case bit for bit: the vector env's
+    transitions equal the single env's, and :meth:`PolicyController.act_batch` each row's
+    one-row action. ``progress``: a tqdm bar advanced as episodes end.
+    """
+    config = LandingConfig.from_kwargs(**controller.env_kwargs)
+    task = LandingTask(config)
+    starts = np.stack([task.state_from_dict(case) for case in cases])
+    venv = _case_vector_env_class()(starts, config=config)
+    n = len(cases)
+    obs, _ = venv.reset()
+    flat0 = _flat_states(starts)
+    times = [[0.0] for _ in range(n)]
+    states = [[flat0[i]] for i in range(n)]
+    actions: list[list[np.ndarray]] = [[] for _ in range(n)]
+    sums = {k: np.zeros(n) for k in REWARD_TERMS}
+    totals = np.zeros(n)
+    steps = np.zeros(n, dtype=np.int64)
+    active = np.ones(n, dtype=bool)
+    records: list[dict | None] = [None] * n
+    while np.any(active):
+        action = np.asarray(controller.act_batch(obs), dtype=np.float64)
+        obs, reward, terminated, truncated, info = venv.step(action)
+        done = terminated | truncated
+        current = venv.states
+        current[done] = venv.final_states[done]
+        flat = _flat_states(current)
+        clipped = np.clip(action, -1, 1)
+        steps[active] += 1
+        totals[active] += reward[active]
+        for k, v in info["reward_terms"].items():
+            if k in sums:
+                sums[k][active] += v[active]
+        for i in np.flatnonzero(active):
+            times[i].append(int(steps[i]) * config.dt)
+            states[i].append(flat[i])
+            actions[i].append(clipped[i])
+            if not done[i]:
+                continue
+            active[i] = False
+            if terminated[i]:
+                success, success_5m, reason = info["success"][i], info["success_5m"][i], info["end_reason"][i]
+            else:
+                success, success_5m, reason = False, False, "time_limit"
+            records[i] = _episode_record(cases[i], flat[i], success, success_5m, str(reason),
+                                         times[i][-1], int(steps[i]), float(totals[i]),
+                                         {k: float(sums[k][i]) for k in REWARD_TERMS})
+            if progress is not None:
+                progress.update()
+    return [Episode(records[i], {"time": np.asarray(times[i]), "state": np.asarray(states[i]),
+                                 "action": np.asarray(actions[i]).reshape(-1, 3)}) for i in range(n)]
+
+
+# -- the process pool for the guidance controller and the per-case optimum ---------------------
+_WORKER_CONTROLLERS: dict[str, Controller] = {}
+
+
+def _worker_episode(env_kwargs_json: str, case: dict) -> Episode:
+    controller = _WORKER_CONTROLLERS.get(env_kwargs_json)
+    if controller is None:
+        controller = GuidanceController(env_kwargs=json.loads(env_kwargs_json))
+        _WORKER_CONTROLLERS[env_kwargs_json] = controller
+    return run_episode(controller, case)
+
+
+def _worker_optimum(case: dict) -> float:
+    return optimal_propellants([case])[0]
+
+
+def _pool(workers: int):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn: the parent may hold torch / OpenMP threads, which fork does not carry safely
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def default_workers() -> int:
+    """Processes for the guidance controller's cases: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def summarize(records: list[dict]) -> dict[str, Any]:
@@ -290,25 +506,74 @@ class EvaluationResult:
 
 
 def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: int = 0,
-             progress: bool = True, optimal: list[float] | None = None) -> EvaluationResult:
-    """Fly every controller on every case; returns records, summaries and trajectories."""
+             progress: bool = True, optimal: list[float] | None = None, batched: bool = True,
+             workers: int | None = None) -> EvaluationResult:
+    """Fly every controller on every case; returns records, summaries and trajectories.
+
+    ``batched=True`` (default): a policy controller flies all cases at once in the vector env
+    (:func:`fly_batched`), the guidance controller's cases and the per-case optimum are spread
+    over ``workers`` processes (default: every core), while the policies fly. ``batched=False``
+    flies every episode in turn through the single env (:func:`run_episode`). Both give the
+    same records, bit for bit (``tests/test_evaluation.py``).
+    """
     from tqdm.auto import tqdm
 
     resolved = [make_controller(c) if isinstance(c, str) else c for c in controllers]
     names = [c.name for c in resolved]
     if len(set(names)) != len(names):
         raise ValueError(f"controller names must be unique, got {names}")
-    if optimal is None:
-        iterator = tqdm(cases, desc="fuel optimum", disable=not progress, leave=False)
-        optimal = optimal_propellants(list(iterator))
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    pooled = [c for c in resolved if batched and isinstance(c, GuidanceController)]
+    pool = _pool(workers) if pooled or (batched and optimal is None and workers > 1) else None
+    futures: dict[str, list] = {}
+    optimal_futures = None
+    bars = {c.name: tqdm(total=len(cases), desc=f"{c.name:>6}", disable=not progress) for c in resolved}
+    try:
+        if pool is not None:
+            for c in pooled:
+                key = json.dumps(c.env_kwargs, sort_keys=True)
+                futures[c.name] = [pool.submit(_worker_episode, key, case) for case in cases]
+                for f in futures[c.name]:
+                    f.add_done_callback(lambda _f, bar=bars[c.name]: bar.update())
+            if optimal is None:
+                optimal_futures = [pool.submit(_worker_optimum, case) for case in cases]
+                bars["fuel optimum"] = tqdm(total=len(cases), desc="fuel optimum", disable=not progress)
+                for f in optimal_futures:
+                    f.add_done_callback(lambda _f, bar=bars["fuel optimum"]: bar.update())
+        elif optimal is None:
+            iterator = tqdm(cases, desc="fuel optimum", disable=not progress, leave=False)
+            optimal = optimal_propellants(list(iterator))
+        episodes: dict[str, list[Episode]] = {}
+        for controller in resolved:
+            if controller.name in futures:
+                continue
+            bar = bars[controller.name]
+            if batched and isinstance(controller, PolicyController):
+                episodes[controller.name] = fly_batched(controller, cases, progress=bar)
+            else:
+                env = gym.make(ENV_ID, **controller.env_kwargs)
+                episodes[controller.name] = []
+                for case in cases:
+                    episodes[controller.name].append(run_episode(controller, case, env))
+                    bar.update()
+            bar.close()
+        for name, fs in futures.items():
+            episodes[name] = [f.result() for f in fs]
+            bars[name].close()
+        if optimal_futures is not None:
+            optimal = [f.result() for f in optimal_futures]
+    finally:
+        for bar in bars.values():
+            bar.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     out: dict[str, dict[str, Any]] = {}
     trajectories: dict[str, list[dict[str, np.ndarray]]] = {}
     for controller in resolved:
-        env = gym.make(ENV_ID, **controller.env_kwargs)
         records, trajs = [], []
-        bar = tqdm(total=len(cases), desc=f"{controller.name:>6}", disable=not progress)
-        for i, case in enumerate(cases):
-            episode = run_episode(controller, case, env)
+        for i, episode in enumerate(episodes[controller.name]):
             rec = episode.record
             rec["case"] = i
             rec["optimal_propellant_kg"] = optimal[i]
@@ -316,9 +581,6 @@ def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: in
                                        if math.isfinite(optimal[i]) and optimal[i] > 0 else math.nan)
             records.append(rec)
             trajs.append(episode.trajectory)
-            bar.update()
-            bar.set_postfix(success=f"{np.mean([r['success'] for r in records]):.0%}")
-        bar.close()
         out[controller.name] = {"source": getattr(controller, "source", ""),
                                 "env_kwargs": controller.env_kwargs,
                                 "summary": summarize(records), "episodes": records}

@@ -25,6 +25,12 @@ def add_parser(subparsers) -> None:
                    help="training run directories whose metrics.csv feed Fig. 3")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--sequential", action="store_true",
+                   help="fly every episode in turn through the single env (same results, slower); "
+                        "default: a policy's cases at once in the vector env, the guidance cases "
+                        "and the fuel optimum in a process pool")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes for the guidance cases and the fuel optimum (default: every core)")
     p.set_defaults(func=run)
 
 
@@ -44,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
         controllers.append(c)
     start = time.perf_counter()
     cases = evaluation.evaluation_cases(args.episodes, args.seed)
-    result = evaluation.evaluate(controllers, cases, seed=args.seed, progress=not args.quiet)
+    result = evaluation.evaluate(controllers, cases, seed=args.seed, progress=not args.quiet,
+                                 batched=not args.sequential, workers=args.workers)
     paths = evaluation.write_results(result, args.out)
     print(evaluation.format_table(result))
     if not args.no_figures:
