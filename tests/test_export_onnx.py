@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
 
@@ -19,16 +18,6 @@ from rocketland.envs import LandingConfig
 from rocketland.export_onnx import OnnxPolicy, export_onnx, recorded_observations, resolve_policy_path
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_numba_thread():
-    """Single-rocket flights: numba's thread pool only adds waiting on a busy 2-core machine
-    (results do not depend on it)."""
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

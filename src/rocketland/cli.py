@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "rocketland.commands.train",
     "rocketland.commands.evaluate",
     "rocketland.commands.export",
+    "rocketland.commands.replay",
 )
 
 
