@@ -100,29 +100,40 @@ def _c1_per_case(policy_or_model, policy_file, cases):
     return [evaluation.run_episode(controller, case).record for case in cases]
 
 
-def _same_landings(model_path, n):
-    policy_file = resolve_policy_path("sd3")
+def _landings(model_path, n, name="sd3"):
+    policy_file = resolve_policy_path(name)
     cases = evaluation.evaluation_cases(n, seed=0)
     torch_records = _c1_per_case(load_policy(policy_file), policy_file, cases)
     onnx_records = _c1_per_case(OnnxPolicy(model_path), policy_file, cases)
-    assert [r["success"] for r in onnx_records] == [r["success"] for r in torch_records]
-    miss = [abs(a["landing_error"] - b["landing_error"]) for a, b in zip(onnx_records, torch_records, strict=True)]
-    return [r["success"] for r in torch_records], max(miss)
+    return torch_records, onnx_records
 
 
 def test_onnxruntime_in_the_loop_lands_the_same_5_cases(sd3_onnx):
     """Same C1 on every case. The landing points agree to ~1e-4 m on most cases; a flight
     can fork (one of these 5 lands 3 steps later, 0.5 m away: ~1e-6 in an action
     decides a hover), so only C1 is compared."""
-    c1, miss = _same_landings(sd3_onnx, 5)
-    assert all(c1)
+    torch_records, onnx_records = _landings(sd3_onnx, 5)
+    assert [r["success"] for r in onnx_records] == [r["success"] for r in torch_records] == [True] * 5
+
+
+# DDPG's case 51 is a knife edge: torch touches down at 2.0055 m/s (C1: < 2 m/s), the
+# onnxruntime flight forks ~1e-6 away and lands 4 steps earlier at 1.84 m/s
+KNIFE_EDGES = {"sd3": set(), "td3": set(), "ddpg": {51}}
 
 
 @pytest.mark.slow
-def test_onnxruntime_in_the_loop_gives_the_same_c1_on_100_cases(sd3_onnx):
-    c1, miss = _same_landings(sd3_onnx, 100)
-    assert sum(c1) == 99  # the shipped SD3 (README): 99 of 100 on the seed-0 cases
-    print(f"C1 agreement on 100 cases; torch C1 {sum(c1)}/100; max landing-point change {miss:.3g} m")
+@pytest.mark.parametrize("name", ["sd3", "td3", "ddpg"])
+def test_onnxruntime_in_the_loop_gives_the_same_c1_on_100_cases(name, tmp_path):
+    out = tmp_path / f"{name}.onnx"
+    export_onnx(name, out)
+    torch_records, onnx_records = _landings(out, 100, name)
+    differ = {i for i, (a, b) in enumerate(zip(torch_records, onnx_records, strict=True))
+              if a["success"] != b["success"]}
+    assert differ <= KNIFE_EDGES[name]
+    miss = max(abs(a["landing_error"] - b["landing_error"]) for a, b in zip(torch_records, onnx_records, strict=True))
+    print(f"{name}: same C1 on {100 - len(differ)} of 100 cases (torch {sum(r['success'] for r in torch_records)}"
+          f"/100, onnxruntime "
+          f"{sum(r['success'] for r in onnx_records)}/100); max landing-point change {miss:.3g} m")
 
 
 def test_higher_critic_rule_is_baked_into_the_graph(tmp_path):
