@@ -200,6 +200,10 @@ class Renderer:
         ax.set_ylabel("z [m]", fontsize=fs, labelpad=-2)
         ax.set_zlabel("y (up) [m]", fontsize=fs, labelpad=-2)
         ax.tick_params(labelsize=fs * 0.85, pad=0)
+        from matplotlib.ticker import MaxNLocator
+
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(MaxNLocator(4))
         self.ax = ax
         # data metres per box unit in each plotted direction (x, z, y): a glyph offset d is
         # drawn as d * (unit / unit_x) so its shape is true on screen
@@ -301,7 +305,7 @@ class Renderer:
         phi, psi, gamma = s[EULER]
         lines = [
             f"t           {t:6.1f} s  (x{self.playback:.2g} real time)",
-            f"altitude    {s[1]:6.0f} m" if s[1] >= 100 else f"altitude    {s[1]:6.1f} m",
+            f"altitude    {s[1]:6.0f} m" if s[1] >= 100 else f"altitude    {max(s[1], 0.0):6.1f} m",
             f"speed       {np.linalg.norm(v):6.1f} m/s",
             f"  vertical  {v[1]:6.1f} m/s",
             f"  across    {np.hypot(v[0], v[2]):6.1f} m/s",
@@ -318,12 +322,12 @@ class Renderer:
         vel = r.get("touchdown_velocity") or [np.nan] * 3
         err = r.get("landing_error", np.nan)
         if r.get("success"):
-            return (f"$\\bf{{C1\\ met}}$: landed\n{err:.1f} m from the centre, {abs(vel[1]):.1f} m/s down,\n"
-                    f"{np.hypot(vel[0], vel[2]):.1f} m/s across", "tab:green")
+            return (f"$\\bf{{C1\\ met}}$: landed\n{err:.1f} m from the centre, {abs(vel[1]):.2f} m/s down,\n"
+                    f"{np.hypot(vel[0], vel[2]):.2f} m/s across", "tab:green")
         detail = reason.replace("_", " ") if reason else "did not land"
         if str(reason).startswith("landed"):
-            detail += (f"\n{err:.1f} m from the centre, {abs(vel[1]):.1f} m/s down,\n"
-                       f"{np.hypot(vel[0], vel[2]):.1f} m/s across")
+            detail += (f"\n{err:.1f} m from the centre, {abs(vel[1]):.2f} m/s down,\n"
+                       f"{np.hypot(vel[0], vel[2]):.2f} m/s across")
         return f"$\\bf{{C1\\ missed}}$: {detail}", "tab:red"
 
     # -- one frame --------------------------------------------------------------------------------
