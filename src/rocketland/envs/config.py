@@ -15,7 +15,10 @@ import numpy as np
 from rocketland.physics import AeroParams, ForceModel, LaunchSite, VehicleParams
 from rocketland.physics.validation import require_fields, require_in_range
 
-OBSERVATION_MODES = ("extended", "paper")
+OBSERVATION_MODES = ("extended", "paper", "field")
+# the ways an episode can end without C1 (names of rocketland.envs.task.END_REASONS)
+FAILURE_REASONS = ("landed_outside_zone", "landed_too_fast", "landed_tilted", "tilt_limit",
+                   "out_of_bounds", "tumbling", "out_of_propellant", "flight_time_limit")
 
 
 _require = require_in_range
@@ -230,6 +233,9 @@ class RewardParams:
     touchdown_bonus: float = 0.0  # lambda_td: graded bonus at any touchdown (see below)
     touchdown_bonus_speed_scale: float = 2.0  # m/s, sigma_v of that bonus (C1's vertical limit)
     touchdown_bonus_miss_scale: float = 10.0  # m, sigma_r of that bonus (C1's zone half-width)
+    touchdown_horizontal_weight: float = 1.0  # w_td: the touchdown bonus and terminal_velocity
+    #   measure the speed error as sqrt(dv_y^2 + w_td^2 |dv_h|^2); C1 allows 2 m/s vertically but
+    #   only 1 m/s sideways, so with w_td = 1 a touchdown at 1.5 m/s sideways keeps most of the bonus
     attitude_tilt: float = 0.0  # per rad of tilt from upright per step, paid as a penalty
     attitude_rate: float = 0.0  # per rad/s of body rate |omega| per step, paid as a penalty
     attitude_target_time: float = 0.0  # s, tau_a > 0: tilt is measured from the field's thrust
@@ -237,6 +243,13 @@ class RewardParams:
     attitude_target_max_tilt_deg: float = 20.0  # that direction is kept within this of vertical
     terminal_velocity: float = 0.0  # per m/s of |v_T - (0, -v_td, 0)| when an episode ends
     terminal_position: float = 0.0  # per m of horizontal miss |(x_T, z_T)| when an episode ends
+    # -- optional separate failure prices, NOT in the paper (empty by default: every failure
+    #    pays ``fail``) --
+    fail_by_reason: dict[str, float] = field(default_factory=dict)
+    #   end reason -> price paid instead of ``fail`` when an episode ends that way (e.g.
+    #   {tilt_limit = 300}): with one price for every failure, a learner that cannot yet land
+    #   softly tips over on purpose as readily as it touches down hard; a dearer airborne
+    #   failure keeps the cheaper, informative failure (a touchdown) the one it finds
 
     @property
     def uses_tracking_field(self) -> bool:
@@ -261,11 +274,20 @@ class RewardParams:
                               "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),
                               "touchdown_bonus": (0.0, 1e6), "touchdown_bonus_speed_scale": (1e-3, 1e3),
                               "touchdown_bonus_miss_scale": (1e-3, 1e4),
+                              "touchdown_horizontal_weight": (0.0, 1e3),
                               "attitude_target_time": (0.0, 1e3),
                               "attitude_target_max_tilt_deg": (0.0, 89.0),
                               "terminal_velocity": (0.0, 1e3), "terminal_position": (0.0, 1e3),
                               **dict.fromkeys(("success", "fail", "fuel", "position", "velocity", "angle"),
                                               (0.0, 1e6))})
+        if not isinstance(self.fail_by_reason, dict):
+            raise ValueError(f"{owner}.fail_by_reason must be a table of end reason -> price, "
+                             f"got {self.fail_by_reason!r}")
+        for reason, price in self.fail_by_reason.items():
+            if reason not in FAILURE_REASONS:
+                raise ValueError(f"{owner}.fail_by_reason: unknown end reason {reason!r}; "
+                                 f"allowed: {', '.join(FAILURE_REASONS)}")
+            _require(owner, f"fail_by_reason[{reason}]", price, 0.0, 1e6)
         for name in ("position_sigma", "angle_sigma_deg"):
             values = getattr(self, name)
             if len(values) != 3:
@@ -279,8 +301,12 @@ class LandingConfig:
     """Everything that defines the landing task.
 
     Attributes:
-        observation: ``"extended"`` (default; magnitudes a controller needs) or ``"paper"``
-            (paper section 2.3.2's unit-vector state, SPEC section 7).
+        observation: ``"extended"`` (default; magnitudes a controller needs), ``"paper"``
+            (paper section 2.3.2's unit-vector state, SPEC section 7) or ``"field"``: the
+            extended state plus the velocity error from the reward's tracking field
+            ``v - v_track(r)`` (coarse and fine scale) and the offset of the body axis from
+            the field's thrust direction (RewardParams; the errors Gaudet et al. 2020 hand
+            their 6-DOF landing policy), so that a learner need not rebuild the field itself.
         dt: s, control period. The paper gives none; 0.1 s (10 Hz) resolves the ~1 s
             attitude dynamics and lets a touchdown speed be trimmed to ~1 m/s.
         substeps: RK4 steps per control period (1 is accurate to ~1e-6 m here; see tests).

@@ -17,6 +17,9 @@ from rocketland.physics.frames import quat_to_euler, quat_to_matrix
 ACTION_DIM = 3
 EXTENDED_OBS_DIM = 24
 PAPER_OBS_DIM = 14
+FIELD_OBS_DIM = EXTENDED_OBS_DIM + 9
+FIELD_ERROR_SCALE = 20.0  # m/s, coarse scale of v - v_track (fine scale: FINE_VELOCITY_SCALE)
+ATTITUDE_ERROR_SCALE = 0.1  # of the unit-vector difference, ~6 deg
 # scales of the extended observation (see observe_extended)
 POSITION_SCALE = np.array([500.0, 2500.0, 500.0])
 VELOCITY_SCALE = np.array([50.0, 250.0, 50.0])
@@ -63,8 +66,9 @@ class LandingTask:
     def __init__(self, config: LandingConfig):
         self.config = config
         self.model = config.build_model()
-        self.obs_dim = EXTENDED_OBS_DIM if config.observation == "extended" else PAPER_OBS_DIM
-        self.obs_bound = OBS_BOUND if config.observation == "extended" else 1.0
+        self.obs_dim = {"extended": EXTENDED_OBS_DIM, "paper": PAPER_OBS_DIM,
+                        "field": FIELD_OBS_DIM}[config.observation]
+        self.obs_bound = 1.0 if config.observation == "paper" else OBS_BOUND
         self._lows, self._highs = config.initial.lows_highs()
         self._propellant = config.initial.mass - config.vehicle.dry_mass
 
@@ -72,16 +76,21 @@ class LandingTask:
     def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
         """One Table-2 start state; the random draws, in order: x, z, vx, vz, phi, psi (then,
         only with ``low_start_fraction > 0``: the coin, height and speed factor of a low start)."""
+        return self.sample_start(rng)[0]
+
+    def sample_start(self, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
+        """:meth:`sample_initial_state` and whether it is a curriculum (low) start."""
         x, z, vx, vz, phi, psi = rng.uniform(self._lows, self._highs)
         init = self.config.initial
         y, vy = init.altitude, init.vy
-        if init.low_start_fraction > 0.0 and rng.uniform() < init.low_start_fraction:
+        low = bool(init.low_start_fraction > 0.0 and rng.uniform() < init.low_start_fraction)
+        if low:
             y = rng.uniform(*init.low_start_altitude)
             x, z = x * y / init.altitude, z * y / init.altitude
             vy = -rng.uniform(*init.low_start_speed_factor) * np.sqrt(2.0 * LOW_START_DECELERATION * y)
-        return initial_state([x, y, z], [vx, vy, vz],
-                             euler_deg=[phi, psi, init.roll_deg],
-                             angular_velocity=init.angular_velocity, mass=init.mass)
+        state = initial_state([x, y, z], [vx, vy, vz], euler_deg=[phi, psi, init.roll_deg],
+                              angular_velocity=init.angular_velocity, mass=init.mass)
+        return state, low
 
     def state_from_dict(self, spec: dict) -> np.ndarray:
         """A start state from ``{"position", "velocity", "euler_deg", "angular_velocity",
@@ -115,6 +124,9 @@ class LandingTask:
             euler = quat_to_euler(states[:, 6:10])
         if self.config.observation == "extended":
             obs = self.observe_extended(states, prev_actions, euler)
+        elif self.config.observation == "field":
+            obs = np.concatenate([self.observe_extended(states, prev_actions, euler),
+                                  self.observe_field_errors(states)], axis=1)
         else:
             obs = self.observe_paper(states, prev_actions, euler)
         return np.clip(obs, -self.obs_bound, self.obs_bound).astype(np.float32)
@@ -137,6 +149,18 @@ class LandingTask:
             states[:, 0:3] / FINE_POSITION_SCALE,
             states[:, 3:6] / FINE_VELOCITY_SCALE,
         ], axis=1)
+
+    def observe_field_errors(self, states):
+        """``v - v_track(r)`` on the coarse and the fine scale, then the thrust direction the
+        field asks for (:meth:`attitude_target`, with ``tau_a`` = ``attitude_target_time`` or
+        2 s when that is 0) minus the body's nose direction, all in launch axes."""
+        v_track = self.tracking_velocity(states)
+        error = states[:, 3:6] - v_track
+        nose = -quat_to_matrix(states[:, 6:10])[:, :, 0]
+        target = self.attitude_target(states, v_track,
+                                      self.config.reward.attitude_target_time or 2.0)
+        return np.concatenate([error / FIELD_ERROR_SCALE, error / FINE_VELOCITY_SCALE,
+                               (target - nose) / ATTITUDE_ERROR_SCALE], axis=1)
 
     def observe_paper(self, states, prev_actions, euler):
         """Paper section 2.3.2: ``[r/|r|, v/|v|, sin theta_v, sin(phi+90), sin psi, sin gamma,
@@ -200,7 +224,7 @@ class LandingTask:
         success &= touchdown
 
         terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
-                                  terminated & ~success)
+                                  (terminated & ~success) * self.failure_price(end_reason))
         terms["shaping"] = self.shaping_term(states, nxt)
         v_track = self.tracking_velocity(nxt) if cfg.reward.uses_tracking_field else None
         terms["tracking"] = self.tracking_term(nxt, v_track)
@@ -260,15 +284,24 @@ class LandingTask:
         reason[~slow] = END_REASONS.index("landed_too_fast")
         return success, success & in_strict, reason
 
-    def reward_terms(self, states, euler_deg, thrust, success, failed):
-        """Paper section 2.3.3, one (N,) array per component."""
+    def failure_price(self, end_reason: np.ndarray) -> np.ndarray:
+        """``lambda_fail`` of each env's end reason: ``fail``, or its ``fail_by_reason`` entry."""
+        rw = self.config.reward
+        price = np.full(end_reason.shape[0], rw.fail)
+        for reason, value in rw.fail_by_reason.items():
+            price[end_reason == END_REASONS.index(reason)] = value
+        return price
+
+    def reward_terms(self, states, euler_deg, thrust, success, fail_price):
+        """Paper section 2.3.3, one (N,) array per component; ``fail_price`` is the failure
+        price where an episode failed, 0 elsewhere."""
         rw = self.config.reward
         sig = np.asarray(rw.position_sigma)
         asig = np.asarray(rw.angle_sigma_deg)
         errors = np.stack([euler_deg[:, 0] + 90.0, euler_deg[:, 1], euler_deg[:, 2]], axis=1)
         return {
             "success": rw.success * success,
-            "fail": -rw.fail * failed,
+            "fail": -fail_price,
             "fuel": -rw.fuel * thrust / self.config.vehicle.isp,
             "position": rw.position / 3.0 * gaussian_density(states[:, 0:3], sig).sum(axis=1),
             "velocity": rw.velocity * velocity_target_cosine(states[:, 0:3], states[:, 3:6]),
@@ -327,7 +360,8 @@ class LandingTask:
                       touchdown: np.ndarray) -> np.ndarray:
         """Where an episode ends: ``-c_v |dv| - c_r miss``, plus at a touchdown
         ``lambda_td exp(-|dv|^2/2 sigma_v^2 - miss^2/2 sigma_r^2)``, with
-        ``dv = v_T - (0, -v_td, 0)`` and ``miss = |(x_T, z_T)|``; zeros when all are off."""
+        ``dv = v_T - (0, -v_td, 0)`` (``|dv| = sqrt(dv_y^2 + w_td^2 |dv_h|^2)``) and
+        ``miss = |(x_T, z_T)|``; zeros when all are off."""
         rw = self.config.reward
         out = np.zeros(states.shape[0])
         graded = rw.terminal_velocity > 0.0 or rw.terminal_position > 0.0
@@ -335,7 +369,7 @@ class LandingTask:
             return out
         dv = states[:, 3:6].copy()
         dv[:, 1] += rw.tracking_touchdown_speed
-        speed_error = np.linalg.norm(dv, axis=1)
+        speed_error = np.hypot(dv[:, 1], rw.touchdown_horizontal_weight * np.hypot(dv[:, 0], dv[:, 2]))
         miss = np.hypot(states[:, 0], states[:, 2])
         if graded:
             out -= np.where(terminated, rw.terminal_velocity * speed_error + rw.terminal_position * miss, 0.0)
@@ -360,13 +394,15 @@ class LandingTask:
             theta = np.arccos(np.clip(nose[:, 1], -1.0, 1.0))
         return -rw.attitude_tilt * theta - rw.attitude_rate * np.linalg.norm(states[:, 10:13], axis=1)
 
-    def attitude_target(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
+    def attitude_target(self, states: np.ndarray, v_track: np.ndarray | None = None,
+                        time_constant: float | None = None) -> np.ndarray:
         """Unit thrust direction ``(v_track - v)/tau_a + g y_hat``, at most
-        ``attitude_target_max_tilt_deg`` from the vertical (launch frame)."""
+        ``attitude_target_max_tilt_deg`` from the vertical (launch frame); ``tau_a`` is
+        ``attitude_target_time`` unless ``time_constant`` is given."""
         rw = self.config.reward
         if v_track is None:
             v_track = self.tracking_velocity(states)
-        d = (v_track - states[:, 3:6]) / rw.attitude_target_time
+        d = (v_track - states[:, 3:6]) / (time_constant or rw.attitude_target_time)
         d[:, 1] = np.maximum(d[:, 1] + STANDARD_GRAVITY, 1e-3)  # thrust never points down
         horizontal = np.hypot(d[:, 0], d[:, 2])
         limit = np.tan(np.radians(rw.attitude_target_max_tilt_deg)) * d[:, 1]

@@ -52,6 +52,7 @@ class RocketLandingVectorEnv(VectorEnv):
         self._prev = np.zeros((n, ACTION_DIM))
         self._steps = np.zeros(n, dtype=np.int64)
         self._returns = np.zeros(n)
+        self._low_start = np.zeros(n, dtype=bool)
         self._needs_reset = True
 
     def _seed(self, seed: int | list[int]) -> None:
@@ -72,7 +73,7 @@ class RocketLandingVectorEnv(VectorEnv):
         return self.task.observe(self._states, self._prev), {}
 
     def _reset_one(self, i: int) -> None:
-        self._states[i] = self.task.sample_initial_state(self._rngs[i])
+        self._states[i], self._low_start[i] = self.task.sample_start(self._rngs[i])
         self._prev[i] = 0.0
         self._steps[i] = 0
         self._returns[i] = 0.0
@@ -98,6 +99,8 @@ class RocketLandingVectorEnv(VectorEnv):
             "success": outcome["success"],
             "success_5m": outcome["success_5m"],
             "end_reason": np.array([END_REASONS[k] for k in reasons], dtype=object),
+            "end_code": reasons,
+            "curriculum_start": self._low_start.copy(),
             "landing_point": nxt[:, [0, 2]].copy(),
             "touchdown_velocity": nxt[:, 3:6].copy(),
             "episode_return": self._returns.copy(),
