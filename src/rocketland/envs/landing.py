@@ -91,6 +91,9 @@ class RocketLandingEnv(gym.Env):
         self.observation_space = spaces.Box(-bound, bound, (self.task.obs_dim,), np.float32)
         self._params = self.task.model.params
         self._constants = fast_single.pack_constants(self.config, float(bound))
+        # the compiled step knows the extended and paper observations; "field" steps go
+        # through the task (same transitions, slower)
+        self._fast = self.config.observation != "field"
         self._state: np.ndarray | None = None  # (1, 14)
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
@@ -120,6 +123,8 @@ class RocketLandingEnv(gym.Env):
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
         self._track = [state[0:3].copy()]
+        if not self._fast:
+            return self.task.observe(self._state, self._prev_action)[0], self._info()
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
         euler_deg = np.empty(3)
         fast_single.observe_reset(state, self._constants, obs, euler_deg)
@@ -131,6 +136,10 @@ class RocketLandingEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (ACTION_DIM,):
             a = validate_actions(action, 1)[0]  # (1, 3) is accepted; other shapes raise
+        if not self._fast:
+            if not np.all(np.isfinite(a)):
+                raise ValueError("action must be finite (no NaN or inf); allowed range [-1, 1]")
+            return self._task_step(a)
         state = self._state[0]
         nxt = np.empty(14)
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
