@@ -1,10 +1,19 @@
-"""Env steps per second of the batched vector env, including observation and reward.
+"""Env steps per second: the single env beside Gymnasium's Pendulum-v1, the batched vector env,
+and SB3 PPO training through the SB3 adapter against SB3's DummyVecEnv, each pair in one run.
 
-Run: ``.venv/bin/python benchmarks/env_throughput.py``
+Run: ``.venv/bin/python benchmarks/env_throughput.py`` (``--skip-ppo`` for the env tables only)
 
-Compared, in one run, with N single ``RocketLandingEnv`` instances in gymnasium's
-``SyncVectorEnv`` (the usual way to vectorise an env), as a ratio. Target: >= 200,000 env
-steps/s at N = 256.
+1. The single env through ``gym.make`` (its wrappers included), random actions, resets
+   included, beside ``gym.make("Pendulum-v1")`` stepped the same way. Targets: >= 20,000
+   steps/s and >= 0.3x Pendulum.
+2. The batched vector env against N single envs in gymnasium's ``SyncVectorEnv``. Target:
+   >= 200,000 env steps/s at N = 256.
+3. SB3 PPO ``learn()`` at 256 envs, the same hyperparameters, through
+   :class:`rocketland.envs.sb3.RocketLandingSB3VecEnv` and through ``DummyVecEnv`` of 256
+   ``gym.make`` envs. The settings (64x64 MLP, 32 steps per env per rollout, one minibatch of
+   8192, one epoch) keep the gradient steps a small share, so the table shows the env side;
+   with SB3's defaults (10 epochs of minibatches of 64) the gradient steps dominate both.
+   Target: >= 10x.
 """
 
 from __future__ import annotations
@@ -32,10 +41,69 @@ def rate(env, n: int, seconds: float) -> float:
     return steps * n / (time.perf_counter() - start)
 
 
+def single_rate(env, seconds: float) -> float:
+    """Steps/s of one gymnasium env, resetting at episode ends."""
+    rng = np.random.default_rng(0)
+    shape = env.action_space.shape
+    low, high = env.action_space.low, env.action_space.high
+    actions = rng.uniform(low, high, size=(256, *shape)).astype(env.action_space.dtype)
+    env.reset(seed=0)
+    for a in actions[:10]:  # first calls: wrappers' checks, compilation
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for a in actions:
+            _, _, terminated, truncated, _ = env.step(a)
+            if terminated or truncated:
+                env.reset()
+        steps += len(actions)
+    return steps / (time.perf_counter() - start)
+
+
+def ppo_rate(env, total: int) -> float:
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=8192, n_epochs=1, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=env.num_envs * 32)  # warm-up rollout
+    start = time.perf_counter()
+    model.learn(total_timesteps=total, reset_num_timesteps=False)
+    return total / (time.perf_counter() - start)
+
+
+def ppo_table() -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from rocketland.envs.sb3 import RocketLandingSB3VecEnv
+
+    total = 256 * 32 * 4
+    adapter = ppo_rate(RocketLandingSB3VecEnv(256, seed=0), total)
+    dummy = ppo_rate(DummyVecEnv([lambda: gym.make(ENV_ID) for _ in range(256)]), total)
+    print(f"{'SB3 PPO learn(), 256 envs':<30} {'steps/s':>10} {'ratio':>7}")
+    print(f"{'RocketLandingSB3VecEnv':<30} {adapter:>10,.0f} {adapter / dummy:>6.1f}x")
+    print(f"{'DummyVecEnv of gym.make envs':<30} {dummy:>10,.0f} {1.0:>6.1f}x")
+    print("target: >= 10x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0)
+    parser.add_argument("--skip-ppo", action="store_true")
     args = parser.parse_args()
+
+    ours = single_rate(gym.make(ENV_ID), args.seconds)
+    pendulum = single_rate(gym.make("Pendulum-v1"), args.seconds)
+    print(f"{'single env (gym.make)':<26} {'steps/s':>10} {'vs Pendulum':>12}")
+    print(f"{'RocketLanding-v0':<26} {ours:>10,.0f} {ours / pendulum:>11.2f}x")
+    print(f"{'Pendulum-v1':<26} {pendulum:>10,.0f} {1.0:>11.2f}x")
+    print("targets: >= 20,000 steps/s and >= 0.3x Pendulum-v1\n")
+
+    # SB3 first: once Numba's threaded kernel (N >= 512) has run on its default "omp" layer,
+    # torch in the same process runs several times slower (two OpenMP runtimes spinning)
+    if not args.skip_ppo:
+        ppo_table()
+        print()
     print(f"{'N':>5} {'batched env-steps/s':>20} {'SyncVectorEnv':>14} {'ratio':>7}")
     for n in (1, 16, 256, 1024):
         batched = rate(make_vector_env(n), n, args.seconds)
