@@ -9,7 +9,8 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	# torch first, pinned: on these machines it resolves to a local CPU wheel.
+	# torch first, pinned: on these machines torch==2.13.0 resolves to a local CPU wheel
+	# (pyproject.toml asks for torch>=2.4,<3; a bare range would pull a multi-GB CUDA build).
 	$(BIN)/python -m pip install --quiet "torch==2.13.0"
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)

@@ -21,7 +21,7 @@ from rocketland.agents import (
     save_policy,
     softmax_operator,
 )
-from rocketland.agents.networks import Critic, critic_on_samples
+from rocketland.agents.networks import Critic
 from rocketland.agents.softmax import gaussian_log_density
 
 torch.set_num_threads(1)  # tiny tensors: threads only add contention on a shared machine
@@ -118,7 +118,7 @@ def test_truncated_transitions_bootstrap_terminated_do_not(algo):
     buf.add_vector_step(*_vector_step())
     agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(16, 16)), seed=0)
     batch = agent.batch_to_tensors({k: getattr(buf, k)[:3] for k in ReplayBuffer.ARRAYS})
-    y = agent.target_values(batch) if algo != "sd3" else agent.target_values(batch, (0, 1))[0]
+    y = agent.target_values(batch) if algo != "sd3" else agent.target_values(batch)[0]
     assert y[2].item() == pytest.approx(3.0)  # terminated: y = r exactly
     assert abs(y[1].item() - 2.0) > 1e-6  # truncated: r + gamma * Q(true final obs)
     # and the bootstrap uses the true final observation, not the reset one
@@ -139,6 +139,24 @@ def test_buffer_wraps_and_roundtrips_arrays():
         ReplayBuffer(OBS, ACT, capacity=5).load_state_arrays(buf.state_arrays())
 
 
+@pytest.mark.parametrize("chunk", [3, 7, 11, 25])  # within, across the wrap, beyond capacity
+def test_buffer_writes_vector_steps_as_a_ring(chunk):
+    """Slice writes equal the row-by-row ring: every row lands at (pos + i) % capacity, and a
+    chunk longer than the buffer keeps its newest rows."""
+    buf, rows = ReplayBuffer(OBS, ACT, capacity=10), []
+    for step in range(4):
+        values = np.arange(chunk, dtype=np.float32) + 100 * step
+        buf.add(np.repeat(values[:, None], OBS, 1), np.zeros((chunk, ACT)), values,
+                np.repeat(values[:, None], OBS, 1), np.zeros(chunk))
+        rows.extend(values)
+    expected = np.zeros(10, np.float32)
+    for i, value in enumerate(rows):
+        expected[i % 10] = value
+    np.testing.assert_array_equal(buf.rewards, expected)
+    np.testing.assert_array_equal(buf.obs[:, 0], expected)
+    assert (buf.pos, len(buf)) == (len(rows) % 10, min(len(rows), 10))
+
+
 # --- updates lower the TD error on a fixed batch ------------------------------------------
 
 def _fixed_batch(seed=0, n=64):
@@ -152,12 +170,12 @@ def _fixed_batch(seed=0, n=64):
 
 @pytest.mark.parametrize("algo,extra", [
     ("ddpg", {}), ("td3", {}), ("sd3", {}),
-    ("sd3", {"batched_pair_targets": False}),  # the authors' strictly sequential order
-    ("sd3", {"importance_sampling": True, "target_precision": "bf16"}),
+    ("sd3", {"importance_sampling": True}),
+    ("td3", {"precision": "bf16"}), ("sd3", {"precision": "bf16"}),  # autocast, even if slow
 ])
 def test_update_lowers_td_error_on_fixed_batch(algo, extra):
     cfg = AgentConfig(algo=algo, hidden_sizes=(32, 32), actor_lr=1e-3, critic_lr=1e-3,
-                      target_precision="fp32")
+                      precision="fp32")
     cfg = dataclasses.replace(cfg, **extra)
     agent = make_agent(OBS, ACT, cfg, seed=0)
     batch = _fixed_batch()
@@ -177,29 +195,150 @@ def test_ddpg_is_td3_with_tricks_off():
     assert (td3.n_critics, td3.policy_delay, td3.target_noise) == (2, 2, 0.05)
 
 
-def test_sd3_sequential_and_batched_targets_agree_on_first_update():
-    # on the first update the targets have not moved yet, so both orders give the same numbers
-    batch = _fixed_batch(1)
+# --- each update against a hand computation (numpy) on a 2-sample batch ----------------------
+
+def _set_weights(net, rng):
+    """Hand-set weights (small integers / 4, so every value is exact in fp32)."""
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(torch.as_tensor(rng.integers(-4, 5, p.shape) / 4.0, dtype=torch.float32))
+
+
+def _np(net):
+    return {k: v.detach().double().numpy() for k, v in net.state_dict().items()}
+
+
+def _actor_np(w, s):
+    h = np.maximum(s @ w["hidden.0.weight"].T + w["hidden.0.bias"], 0.0)
+    return np.tanh(h @ w["out.weight"].T + w["out.bias"])
+
+
+def _critic_np(w, s, a):
+    h = np.maximum(s @ w["obs_in.weight"].T + w["obs_in.bias"] + a @ w["act_in.weight"].T, 0.0)
+    return (h @ w["out.weight"].T + w["out.bias"])[..., 0], h
+
+
+def _hand_agent(algo, weight_seed=26, **extra):
+    cfg = AgentConfig(algo=algo, hidden_sizes=(3,), gamma=0.9, actor_lr=1e-3, critic_lr=1e-3,
+                      precision="fp32", policy_delay=1, **extra)
+    agent = make_agent(2, 1, cfg, seed=5)
+    rng = np.random.default_rng(weight_seed)
+    for module in agent.modules().values():  # online and target networks all differ
+        _set_weights(module, rng)
+    batch = {"obs": np.array([[0.5, -1.0], [1.5, 0.25]], np.float32),
+             "actions": np.array([[0.25], [-0.75]], np.float32),
+             "rewards": np.array([1.0, -0.5], np.float32),
+             "next_obs": np.array([[0.75, 0.5], [-1.25, 1.0]], np.float32),
+             "terminated": np.array([0.0, 1.0], np.float32)}
+    weights = {name: _np(m) for name, m in agent.modules().items()}
+    return agent, batch, weights, torch.Generator().manual_seed(5 + 1)  # the agent's noise seed
+
+
+def _actor_loss_and_grad(actor_w, critic_w, s):
+    """-mean Q(s, pi(s)) and its gradient by the actor's output bias, by hand."""
+    a = _actor_np(actor_w, s)
+    q, h = _critic_np(critic_w, s, a)
+    dq_da = ((h > 0) * critic_w["out.weight"][0]) @ critic_w["act_in.weight"]  # [B, A]
+    return -q.mean(), -(dq_da * (1 - a**2)).mean(0)
+
+
+def test_td3_update_matches_a_hand_computation():
+    agent, batch, w, gen = _hand_agent("td3", target_noise=0.5, target_noise_clip=0.2)
+    s, a, r, s2, d = (batch[k].astype(np.float64) for k in ("obs", "actions", "rewards",
+                                                            "next_obs", "terminated"))
+    raw = torch.randn((2, 1), generator=gen).double().numpy() * 0.5
+    assert np.abs(raw[0]) > 0.2  # the non-terminal sample's noise is clipped
+    eps = np.clip(raw, -0.2, 0.2)
+    a2 = np.clip(_actor_np(w["actor_target"], s2) + eps, -1, 1)
+    q_next = np.minimum(_critic_np(w["critic1_target"], s2, a2)[0],
+                        _critic_np(w["critic2_target"], s2, a2)[0])
+    y = r + 0.9 * (1 - d) * q_next
+    q1, h1 = _critic_np(w["critic1"], s, a)
+    q2, _ = _critic_np(w["critic2"], s, a)
+    metrics = agent.update(batch)
+    np.testing.assert_allclose(agent.target_values(agent.batch_to_tensors(batch)).shape, (2,))
+    np.testing.assert_allclose(float(metrics["losses/qf1_loss"]), np.mean((q1 - y) ** 2), rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["losses/qf2_loss"]), np.mean((q2 - y) ** 2), rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["losses/qf1_values"]), q1.mean(), rtol=1e-5)
+    # the critic gradient autograd left behind: dL/d(out) = 2 mean((Q1 - y) [h, 1])
+    critic = agent.critics[0]
+    np.testing.assert_allclose(critic.out.bias.grad.numpy(), [2 * np.mean(q1 - y)], rtol=1e-5)
+    np.testing.assert_allclose(critic.out.weight.grad.numpy()[0], 2 * ((q1 - y) @ h1) / 2, rtol=1e-5)
+    # the actor loss against critic 1 after its step (the actor's weights from before its own)
+    loss, grad = _actor_loss_and_grad(w["actor"], _np(critic), s)
+    np.testing.assert_allclose(float(metrics["losses/actor_loss"]), loss, rtol=1e-5)
+    np.testing.assert_allclose(agent.actor.out.bias.grad.numpy(), grad, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("importance_sampling", [False, True])
+def test_sd3_update_matches_a_hand_computation(importance_sampling):
+    K, beta, sigma, clip = 4, 20.0, 0.3, 0.45
+    agent, batch, w, gen = _hand_agent("sd3", num_noise_samples=K, beta=beta, target_noise=sigma,
+                                       target_noise_clip=clip, importance_sampling=importance_sampling)
+    s, a, r, s2, d = (batch[k].astype(np.float64) for k in ("obs", "actions", "rewards",
+                                                            "next_obs", "terminated"))
+    raw = torch.randn((2, 2, K, 1), generator=gen).double().numpy() * sigma  # [pair, B, K, A]
+    targets = []
+    for i in range(2):
+        a2 = np.clip(_actor_np(w[f"actor{i + 1}_target"], s2)[:, None, :] + np.clip(raw[i], -clip, clip), -1, 1)
+        s2k = np.repeat(s2[:, None, :], K, axis=1)
+        q = np.minimum(_critic_np(w["critic1_target"], s2k, a2)[0],
+                       _critic_np(w["critic2_target"], s2k, a2)[0])  # [B, K]
+        weight = np.exp(beta * q)
+        if importance_sampling:  # divided by the Gaussian density of the unclipped noise
+            weight /= np.prod(np.exp(-raw[i] ** 2 / (2 * sigma**2)) / (sigma * np.sqrt(2 * np.pi)), -1)
+        soft = (weight * q).sum(1) / weight.sum(1)
+        assert np.abs(soft - q.mean(1)).max() > 0.005  # the weights matter: not the plain mean
+        targets.append(r + 0.9 * (1 - d) * soft)
+    q_sa = [_critic_np(w[f"critic{i + 1}"], s, a)[0] for i in range(2)]
+    metrics = agent.update(batch)
+    for i in range(2):
+        np.testing.assert_allclose(float(metrics[f"losses/qf{i + 1}_loss"]),
+                                   np.mean((q_sa[i] - targets[i]) ** 2), rtol=1e-5)
+        loss, grad = _actor_loss_and_grad(w[f"actor{i + 1}"], _np(agent.critics[i]), s)
+        key = "losses/actor_loss" if i == 0 else "losses/actor2_loss"
+        np.testing.assert_allclose(float(metrics[key]), loss, rtol=1e-5)
+        np.testing.assert_allclose(agent.actors[i].out.bias.grad.numpy(), grad, rtol=1e-5, atol=1e-7)
+    # Polyak: every target moved tau of the way to its online network (after the steps)
+    tau = agent.cfg.tau
+    for name in ("actor1", "critic2"):
+        online = _np(agent.modules()[name])
+        for k, v in _np(agent.modules()[f"{name}_target"]).items():
+            np.testing.assert_allclose(v, (1 - tau) * w[f"{name}_target"][k] + tau * online[k], rtol=1e-6)
+
+
+def test_ddpg_update_matches_a_hand_computation():
+    agent, batch, w, _ = _hand_agent("ddpg")
+    s, a, r, s2, d = (batch[k].astype(np.float64) for k in ("obs", "actions", "rewards",
+                                                            "next_obs", "terminated"))
+    y = r + 0.9 * (1 - d) * _critic_np(w["critic1_target"], s2, _actor_np(w["actor_target"], s2))[0]
+    q1, _ = _critic_np(w["critic1"], s, a)
+    metrics = agent.update(batch)
+    np.testing.assert_allclose(float(metrics["losses/qf1_loss"]), np.mean((q1 - y) ** 2), rtol=1e-5)
+    assert "losses/qf2_loss" not in metrics
+
+
+def test_bf16_autocast_update_stays_close_to_fp32():
+    """precision = 'bf16' runs the forward passes in bf16 (fp32 weights and Adam): the losses of
+    one update on the same state land within a few percent of fp32's."""
     results = []
-    for batched in (True, False):
-        cfg = AgentConfig(algo="sd3", hidden_sizes=(32, 32), batched_pair_targets=batched,
-                          target_precision="fp32")
-        agent = make_agent(OBS, ACT, cfg, seed=3)
-        b = agent.batch_to_tensors(batch)
-        results.append(agent.target_values(b, (0, 1)))
-    assert torch.allclose(results[0], results[1])
+    for precision in ("fp32", "bf16"):
+        agent = make_agent(OBS, ACT, AgentConfig(algo="sd3", hidden_sizes=(64, 64), precision=precision),
+                           seed=0)
+        assert agent.dtype == (torch.bfloat16 if precision == "bf16" else torch.float32)
+        results.append(agent.update(_fixed_batch(2)))
+    for key, value in results[0].items():
+        assert abs(float(results[1][key]) - float(value)) <= 0.05 * abs(float(value)) + 1e-3, key
 
 
-def test_bf16_samples_match_fp32_within_one_percent():
-    critic = Critic(15, 3, (256, 256))
+def test_critic_broadcasts_one_state_over_k_actions():
+    critic = Critic(15, 3, (32, 32))
     g = torch.Generator().manual_seed(0)
-    obs = torch.randn(64, 15, generator=g)
-    actions = torch.rand(2, 64, 50, 3, generator=g) * 2 - 1
-    q32 = critic_on_samples(critic, obs, actions, torch.float32)
-    q16 = critic_on_samples(critic, obs, actions, torch.bfloat16)
-    reference = critic(obs.view(1, 64, 1, 15).expand(2, 64, 50, 15), actions)
-    assert torch.allclose(q32, reference, atol=1e-5)
-    assert ((q16 - q32).abs().max() / q32.abs().max()).item() < 1e-2
+    obs = torch.randn(8, 15, generator=g)
+    actions = torch.rand(2, 8, 5, 3, generator=g) * 2 - 1
+    full = critic(obs.view(1, 8, 1, 15).expand(2, 8, 5, 15), actions)
+    assert torch.allclose(critic(obs.unsqueeze(1), actions), full, atol=1e-6)
+    assert full.shape == (2, 8, 5)
 
 
 def test_sd3_acts_with_the_pair_its_critic_prefers():
@@ -242,8 +381,8 @@ def test_config_rejects_unknown_key_and_out_of_range():
         config_from_dict({"agent": {"num_noise_samples": "many"}})
     with pytest.raises(ValueError, match=r"run\.eval_episodes = 0 is out of range"):
         config_from_dict({"run": {"eval_episodes": 0}})
-    with pytest.raises(ValueError, match=r"agent\.target_precision"):
-        config_from_dict({"agent": {"target_precision": "fp8"}})
+    with pytest.raises(ValueError, match=r"agent\.precision = 'fp8' is not allowed"):
+        config_from_dict({"agent": {"precision": "fp8"}})
     with pytest.raises(ValueError, match="unknown top-level key"):
         config_from_dict({"agnt": {}})
     cfg = config_from_dict({"preset": "sb3", "agent": {"hidden_sizes": [64, 64]}}, "td3")
@@ -252,9 +391,15 @@ def test_config_rejects_unknown_key_and_out_of_range():
 
 # --- policy files ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("algo", ["td3", "sd3"])
-def test_policy_file_roundtrip(tmp_path, algo):
-    agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(16, 8)), seed=0)
+@pytest.mark.parametrize("algo,obs_normalization", [("td3", False), ("sd3", False)])
+def test_policy_file_roundtrip(tmp_path, algo, obs_normalization):
+    """The file acts as the agent; with obs_normalization its networks carry the running
+    statistics, so the loaded policy takes raw observations like the agent."""
+    agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(16, 8),
+                                             obs_normalization=obs_normalization), seed=0)
+    if obs_normalization:
+        agent.update_obs_stats(np.random.default_rng(1).normal(3.0, 5.0, size=(100, OBS)))
+        assert not torch.allclose(agent.obs_rms.mean, torch.zeros(OBS, dtype=torch.float64))
     low, high = np.array([-2.0, 0.0]), np.array([2.0, 1.0])
     save_policy(agent, tmp_path, env_id="X-v0", env_kwargs={"a": 1}, action_low=low,
                 action_high=high)
@@ -299,3 +444,42 @@ def test_policy_file_keeps_the_sd3_action_selection(tmp_path):
     path.write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="action_selection"):
         load_policy(path)
+
+
+# --- old configuration keys and devices ---------------------------------------------------
+
+def test_old_agent_keys_are_read_with_a_deprecation_note():
+    """Configs, checkpoints and policy records written before the autograd-only update hold
+    fused_update, batched_pair_targets, train_precision and target_precision: they still parse
+    (the keys are ignored, an old train_precision becomes precision); the sequential SD3
+    order that batched_pair_targets = false asked for is refused by name."""
+    import json
+    from pathlib import Path
+
+    import rocketland
+
+    record = Path(rocketland.__file__).parent / "policies" / "sd3.json"
+    old = json.loads(record.read_text())["training"]["config"]
+    assert old["agent"]["fused_update"] is True  # as the shipped file records it
+    with pytest.warns(DeprecationWarning, match="agent.fused_update"):
+        cfg = config_from_dict(old)
+    assert cfg.agent.precision == "auto" and cfg.agent.num_noise_samples == 20
+    with pytest.warns(DeprecationWarning):
+        cfg = config_from_dict({"agent": {"train_precision": "fp32", "fused_update": False}}, "td3")
+    assert cfg.agent.precision == "fp32"
+    with pytest.raises(ValueError, match=r"agent\.batched_pair_targets = false"):
+        config_from_dict({"agent": {"batched_pair_targets": False}})
+    assert "fused_update" not in cfg.to_dict()["agent"]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sd3"])
+def test_updates_run_on_cuda(algo):
+    agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(32, 32)),
+                       device="cuda", seed=0)
+    batch = _fixed_batch()
+    agent.update_obs_stats(batch["obs"])
+    for _ in range(4):
+        metrics = agent.update(batch)
+    assert all(torch.isfinite(v) for v in metrics.values())
+    assert agent.act(batch["obs"], np.random.default_rng(0)).shape == (64, ACT)

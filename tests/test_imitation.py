@@ -52,9 +52,9 @@ def test_teacher_needs_the_rocket_env(tmp_path):
         Trainer(cfg, tmp_path / "p", progress=False, tensorboard=False)
 
 
-@pytest.mark.parametrize("algo,fused", [("td3", False), ("td3", True), ("sd3", False)])
-def test_cloning_term_pulls_the_actor_to_the_teacher_and_warmup_freezes_it(algo, fused):
-    cfg = config_from_dict({"agent": {"hidden_sizes": [16, 16], "fused_update": fused,
+@pytest.mark.parametrize("algo", ["td3", "sd3"])
+def test_cloning_term_pulls_the_actor_to_the_teacher_and_warmup_freezes_it(algo):
+    cfg = config_from_dict({"agent": {"hidden_sizes": [16, 16],
                                       "num_noise_samples": 2, "actor_lr": 3e-3,
                                       "policy_delay": 1}}, algo)
     agent = make_agent(4, 2, cfg.agent, seed=0)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,38 @@ from typing import Any
 ALGOS = ("ddpg", "td3", "sd3")
 SD3_ACTION_SELECTIONS = ("higher_critic", "first_actor")
 PRESETS = ("paper", "sb3")
+
+
+# AgentConfig keys of earlier versions, still read from old config files, checkpoints and the
+# training records of policy files: key -> what became of it
+LEGACY_AGENT_KEYS = {
+    "fused_update": "the hand-written update was removed; every update uses autograd",
+    "batched_pair_targets": "SD3 always computes both pairs' targets together",
+    "train_precision": "replaced by agent.precision",
+    "target_precision": "replaced by agent.precision",
+}
+
+
+def _upgrade_agent_values(values: dict[str, Any]) -> dict[str, Any]:
+    """Drop the keys of :data:`LEGACY_AGENT_KEYS` with a DeprecationWarning; an old
+    ``train_precision`` becomes ``precision`` unless that is given too. ``batched_pair_targets
+    = false`` (the authors' sequential order, removed) is refused."""
+    values = dict(values)
+    found = [key for key in LEGACY_AGENT_KEYS if key in values]
+    if not found:
+        return values
+    if values.get("batched_pair_targets") is False:
+        raise ValueError("agent.batched_pair_targets = false is no longer supported: SD3 computes "
+                         "both pairs' targets together; drop the key")
+    precision = values.get("train_precision")
+    for key in found:
+        values.pop(key)
+    if "precision" not in values and precision is not None:
+        values["precision"] = precision
+    warnings.warn("agent." + ", agent.".join(found) + ": ignored ("
+                  + "; ".join(f"{k}: {LEGACY_AGENT_KEYS[k]}" for k in found) + ")",
+                  DeprecationWarning, stacklevel=3)
+    return values
 
 
 def _f(default: Any, reason: str, *, lo: float | None = None, hi: float | None = None,
@@ -95,28 +128,17 @@ class AgentConfig:
         choices=SD3_ACTION_SELECTIONS)
     importance_sampling: bool = _f(
         False, "SD3: divide softmax weights by the noise density; authors' default is off")
-    batched_pair_targets: bool = _f(
-        True, "SD3: compute both pairs' targets in one pass from the targets as they stand at "
-        "the start of the update (pair 2 then sees target critic 1 one soft update older); "
-        "false = the authors' strictly sequential order")
-    target_precision: str = _f(
-        "auto", "no-grad target networks: 'auto' = bf16 for SD3's K-sample softmax target "
-        "where the CPU has AMX-bf16 or on CUDA, else fp32, and fp32 for TD3/DDPG's bootstrap "
-        "target (bf16 did not pay there) unless the gradient steps run in bf16; "
-        "'bf16'/'fp32' force either for all algorithms",
-        choices=("auto", "bf16", "fp32"))
-    train_precision: str = _f(
-        "auto", "DDPG/TD3 gradient steps (critic and actor forward/backward): 'bf16' = bf16 "
-        "matmuls with fp32 accumulation, fp32 master weights, loss and Adam; 'auto' = bf16 "
-        "where the CPU has AMX-bf16 or on CUDA, else fp32 (in fp32 the update's matmuls "
-        "alone leave too little room to beat SB3 by 2x, docs/agents.md Speed); 'fp32' keeps "
-        "SB3's arithmetic. SD3 likewise (since session 9) on its hand-written update; its "
-        "autograd update (fused_update = false) trains in fp32",
+    precision: str = _f(
+        "auto", "arithmetic of every forward pass in the updates (torch.autocast; fp32 master "
+        "weights, losses and Adam either way): 'auto' = bf16 where it pays, checked at run time "
+        "(a CUDA GPU with bf16, or a CPU with AMX-bf16), else fp32; 'fp32'; 'bf16' forces it "
+        "(slower than fp32 on a CPU without AMX). Replaces train_precision/target_precision",
         choices=("auto", "fp32", "bf16"))
-    fused_update: bool = _f(
-        True, "DDPG/TD3/SD3: hand-written forward/backward (no autograd) on the critics stacked "
-        "into batched matmuls, flat parameters, one fused Adam and one Polyak op per network "
-        "group; false = the plain autograd update (same arithmetic up to rounding)")
+    obs_normalization: bool = _f(
+        False, "running mean/std standardisation of observations (FastTD3; the RunningMeanStd of "
+        "PPO), updated on every vector step's observations, saved in checkpoints and baked into "
+        "the policy file's networks; off = the networks see the env's observations as they are "
+        "(the shipped recipes)")
     max_grad_norm: float = _f(
         0.0, "gradient-norm clipping, 0 = off (none of DDPG/TD3/SD3 clip)", lo=0.0, hi=1e9)
 
@@ -352,7 +374,7 @@ def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConf
     if algo not in ALGOS:
         raise ValueError(f"agent.algo = {algo!r} is not allowed; must be one of {ALGOS}")
     agent = preset(data.get("preset", "paper"), algo)
-    _apply("agent", agent, agent_values)
+    _apply("agent", agent, _upgrade_agent_values(agent_values))
     agent.algo = algo
     run = _apply("run", RunConfig(), data.get("run", {}))
     imitation = _apply("imitation", ImitationConfig(), data.get("imitation", {}))

@@ -53,8 +53,7 @@ def save_policy(agent: OffPolicyAgent, run_dir: str | Path, *, env_id: str,
     """Write ``run_dir/STEM.safetensors`` and ``run_dir/STEM.json`` (with ``training``, the
     record of how it was trained, when given); returns the json path."""
     run_dir = Path(run_dir)
-    # cloned: a hand-written-update agent's weights are views of shared flat buffers, which
-    # safetensors will not write as they are
+    # cloned: the file must not share memory with the live networks
     tensors = {f"{name}.{k}": v.detach().cpu().clone()
                for name, module in agent.policy_modules().items()
                for k, v in module.state_dict().items()}
@@ -97,8 +96,11 @@ class LoadedPolicy:
         self.nets: dict[str, torch.nn.Module] = {}
         for name in names:
             cls = Actor if name.startswith("actor") else Critic
-            net = cls(self.obs_dim, self.act_dim, actor_hidden if cls is Actor else hidden)
             prefix = f"{name}."
+            # networks of a run with agent.obs_normalization carry its statistics
+            baked = ({"obs_norm": f"{prefix}obs_norm.mean" in tensors}
+                     if cls in (Actor, Critic) else {})
+            net = cls(self.obs_dim, self.act_dim, actor_hidden if cls is Actor else hidden, **baked)
             net.load_state_dict({k[len(prefix):]: v for k, v in tensors.items()
                                  if k.startswith(prefix)})
             net.eval().requires_grad_(False)

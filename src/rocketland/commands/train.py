@@ -80,9 +80,8 @@ def run(args: argparse.Namespace) -> int:
         trainer = Trainer(cfg, args.run_dir, progress=progress)
     cfg = trainer.cfg
     agent = trainer.agent
-    arithmetic = "" if not hasattr(agent, "target_dtype") else (
-        f", {cfg.agent.algo.upper()} targets in {str(agent.target_dtype)[6:]}, gradient steps in "
-        f"{str(agent.train_dtype)[6:]} ({'hand-written' if agent.fused else 'autograd'})")
+    arithmetic = "" if not hasattr(agent, "dtype") else (
+        f", updates in {str(agent.dtype)[6:]} (agent.precision = {cfg.agent.precision!r})")
     print(f"rocketland train: {cfg.agent.algo} on {cfg.run.env_id}, seed {cfg.run.seed}, "
           f"{cfg.run.total_steps} steps, device {trainer.device}, {trainer.num_threads} torch "
           f"threads{arithmetic} -> {args.run_dir}", file=sys.stderr)
