@@ -88,3 +88,19 @@ def test_learns_toy_landing(tmp_path, algo):
     }, algo)
     summary = Trainer(cfg, tmp_path / algo, progress=False, tensorboard=False).train()
     assert summary["eval"]["eval/success_rate"] >= THRESHOLD_SUCCESS, summary["eval"]
+
+
+def test_ppo_learns_toy_landing(tmp_path):
+    """PPO on the same toy, same threshold. Budget fixed before running: 16 envs x 64-step
+    rollouts, 40k env steps (an on-policy learner needs more samples than the off-policy ones'
+    5000; still a few seconds here)."""
+    cfg = config_from_dict({
+        "agent": {"algo": "ppo", "hidden_sizes": [64, 64], "num_steps": 64, "num_minibatches": 4,
+                  "update_epochs": 10, "gamma": 0.99, "reward_scale": 1.0, "learning_rate": 1e-3},
+        "run": {"env_id": ENV_ID, "total_steps": 40_000, "num_envs": 16, "seed": 0, "eval_every": 0,
+                "eval_episodes": 10, "checkpoint_every": 0, "num_threads": 1, "device": "cpu"},
+    })
+    from rocketland.ppo_training import PPOTrainer
+
+    summary = PPOTrainer(cfg, tmp_path / "ppo", progress=False, tensorboard=False).train()
+    assert summary["eval"]["eval/success_rate"] >= THRESHOLD_SUCCESS, summary["eval"]

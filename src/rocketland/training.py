@@ -282,7 +282,7 @@ def load_checkpoint(run_dir: str | Path) -> Checkpoint:
                              "(SHA-256 does not match latest.json)")
     state = _read_json(ckpt_dir / "state.json")
     tensors = load_safetensors(ckpt_dir / "agent.safetensors")
-    replay = _load_npz(ckpt_dir / "replay.npz")
+    replay = _load_npz(ckpt_dir / "replay.npz") if "replay.npz" in files else {}  # PPO keeps none
     return Checkpoint(state, tensors, replay)
 
 
@@ -347,11 +347,18 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
         obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
         low, high = env.action_space.low, env.action_space.high
         env.close()
-        agent = make_agent(obs_dim, act_dim, cfg.agent, "cpu", cfg.run.seed)
+        if cfg.agent.algo == "ppo":
+            from rocketland.agents.ppo import PPOAgent
+
+            agent = PPOAgent(obs_dim, act_dim, cfg.agent, "cpu", cfg.run.seed)
+        else:
+            agent = make_agent(obs_dim, act_dim, cfg.agent, "cpu", cfg.run.seed)
         agent.load_state_tensors(ckpt.tensors)
         record = training_record(cfg, state["global_step"], state["episodes"], agent.num_updates,
                                  state.get("wall_clock_s", float("nan")), state.get("machine", {}),
                                  state.get("last_eval", {}), state)
+        if "first_success_mark" in state:
+            record["first_eval_at_95"] = state["first_success_mark"]
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -412,6 +419,9 @@ class Trainer:
             from rocketland.imitation import check_teacher_fits
 
             check_teacher_fits(cfg, self.scaler.low, self.scaler.high)
+            if agent_cfg.obs_normalization:  # the teacher's labels are fitted on raw observations
+                raise ValueError("agent.obs_normalization = true does not combine with an "
+                                 "[imitation] teacher; set one of them off")
         self.global_step = 0
         self.segment = 0
         self.episodes = 0
@@ -551,7 +561,9 @@ class Trainer:
         start_time, start_step = time.perf_counter(), self.global_step
         metrics: dict[str, torch.Tensor] = {}
         while self.global_step < run.total_steps:
-            # 1. act: uniform warm-up, then the policy plus Gaussian exploration
+            # 1. act: uniform warm-up, then the policy plus Gaussian exploration (the running
+            # observation statistics, when kept, first take in this step's observations)
+            self.agent.update_obs_stats(obs)
             if self.global_step < agent_cfg.learning_starts:
                 action = self.rng.uniform(-1.0, 1.0, (n, self.act_dim)).astype(np.float32)
             else:
@@ -652,9 +664,36 @@ class Trainer:
         return post
 
 
+def make_trainer(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any):
+    """The trainer of ``cfg.agent.algo``: :class:`Trainer` (DDPG/TD3/SD3) or
+    :class:`rocketland.ppo_training.PPOTrainer`."""
+    if cfg.agent.algo == "ppo":
+        from rocketland.ppo_training import PPOTrainer
+
+        return PPOTrainer(cfg, run_dir, **kwargs)
+    return Trainer(cfg, run_dir, **kwargs)
+
+
+def resume_trainer(run_dir: str | Path, **kwargs: Any):
+    """Resume ``run_dir`` with the trainer of the algorithm its checkpoint names."""
+    state = _read_json(Path(run_dir) / "checkpoints" / "latest.json")
+    algo = None
+    try:
+        directory = Path(run_dir) / "checkpoints" / state["directory"]
+        algo = _read_json(directory / "state.json")["config"]["agent"]["algo"]
+    except (KeyError, TypeError):
+        pass  # Trainer.resume reports the damage
+    if algo == "ppo":
+        from rocketland.ppo_training import PPOTrainer
+
+        return PPOTrainer.resume(run_dir, **kwargs)
+    return Trainer.resume(run_dir, **kwargs)
+
+
 def train(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any) -> dict[str, Any]:
     """Convenience: a fresh run to completion."""
-    return Trainer(cfg, run_dir, **kwargs).train()
+    return make_trainer(cfg, run_dir, **kwargs).train()
 
 
-__all__ = ["Trainer", "evaluate", "export_policy", "load_checkpoint", "make_vector_env", "train"]
+__all__ = ["Trainer", "evaluate", "export_policy", "load_checkpoint", "make_trainer", "make_vector_env",
+           "resume_trainer", "train"]

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-ALGOS = ("ddpg", "td3", "sd3")
+OFF_POLICY_ALGOS = ("ddpg", "td3", "sd3")
+ALGOS = (*OFF_POLICY_ALGOS, "ppo")
 SD3_ACTION_SELECTIONS = ("higher_critic", "first_actor")
 PRESETS = ("paper", "sb3")
 
@@ -158,7 +159,7 @@ class RunConfig:
     total_steps: int = _f(3_000_000, "about 10k rocket episodes, the paper trains ~7000",
                           lo=1, hi=10**12)
     num_envs: int = _f(1, "one env like the paper; more envs collect faster per update",
-                       lo=1, hi=1024)
+                       lo=1, hi=65_536)
     device: str = _f("auto", "'auto' = cuda when a GPU is present, else cpu",
                      choices=("auto", "cpu", "cuda"))
     num_threads: int = _f(
@@ -177,6 +178,52 @@ class RunConfig:
     init_policy: str = _f("", "policy file (.json) whose networks start the run instead of a "
                           "random init (a warm start: replay buffer and optimiser start empty; "
                           "its training record is kept); '' = from scratch")
+
+
+@dataclass
+class PPOConfig:
+    """Hyperparameters of PPO (``algo = "ppo"``; rocketland.agents.ppo). Defaults follow
+    CleanRL's ppo_continuous_action.py where the task does not ask otherwise; the reasons
+    name the measurement where one was made (docs/results.md)."""
+
+    algo: str = _f("ppo", "the on-policy reference", choices=("ppo",))
+    hidden_sizes: tuple[int, ...] = _f(
+        (64, 64), "CleanRL's 2x64 tanh actor and critic: at 32k-sample rollouts the update "
+        "costs about as much as the rollout", lo=1, hi=4096)
+    num_steps: int = _f(32, "env steps per env per rollout; x num_envs = the batch (1024 x 32 = "
+                        "32,768)", lo=1, hi=100_000)
+    gamma: float = _f(0.995, "horizon ~200 steps = 20 s of a ~25 s descent; 0.99 (10 s) drifts "
+                      "out of bounds before the landing's value reaches the start", lo=0.0, hi=1.0)
+    gae_lambda: float = _f(0.95, "CleanRL / Schulman et al. 2016", lo=0.0, hi=1.0)
+    learning_rate: float = _f(3e-4, "CleanRL (Adam, eps 1e-5)", lo=1e-8, hi=1.0)
+    lr_schedule: str = _f("linear", "'linear' = decay to lr_final_fraction over total_steps "
+                          "(CleanRL's anneal_lr); 'kl' = divide by 1.5 when the epoch-mean KL "
+                          "exceeds 2 target_kl, multiply when below half; 'constant'",
+                          choices=("linear", "kl", "constant"))
+    lr_final_fraction: float = _f(0.05, "linear schedule ends at this fraction of learning_rate "
+                                  "(not 0: the last rollouts still learn)", lo=0.0, hi=1.0)
+    target_kl: float = _f(0.02, "the 'kl' schedule's target", lo=1e-6, hi=10.0)
+    update_epochs: int = _f(4, "passes over each rollout (CleanRL 10 at 2k samples; 32k samples "
+                            "need fewer)", lo=1, hi=100)
+    num_minibatches: int = _f(4, "minibatches per epoch: 8,192 samples each at the defaults",
+                              lo=1, hi=100_000)
+    clip_coef: float = _f(0.2, "CleanRL / PPO paper", lo=0.0, hi=10.0)
+    clip_vloss: bool = _f(False, "CleanRL clips the value update to +-clip_coef; off: "
+                          "Andrychowicz et al. 2021 found it no help, and with returns of tens it "
+                          "holds the critic back")
+    vf_coef: float = _f(0.5, "CleanRL", lo=0.0, hi=100.0)
+    ent_coef: float = _f(0.0, "CleanRL's continuous-action default", lo=0.0, hi=10.0)
+    max_grad_norm: float = _f(0.5, "CleanRL", lo=0.0, hi=1e9)
+    log_std_init: float = _f(-0.5, "initial action std 0.61 of the [-1, 1] range", lo=-20.0, hi=2.0)
+    log_std_min: float = _f(
+        -2.3, "std floor 0.1: without it the std collapses to ~0.04 before the last 100 m are "
+        "learned and learning stops", lo=-20.0, hi=2.0)
+    reward_scale: float = _f(0.1, "rewards x this before the critic sees them: returns of "
+                             "several hundred scaled to tens", lo=1e-6, hi=1e6)
+
+    @property
+    def actor_widths(self) -> tuple[int, ...]:
+        return tuple(self.hidden_sizes)
 
 
 TEACHERS = ("", "gfold")
@@ -257,7 +304,7 @@ class ImitationConfig:
 class TrainConfig:
     """Everything a ``rocketland train`` run needs; saved into checkpoints and policy files."""
 
-    agent: AgentConfig = field(default_factory=AgentConfig)
+    agent: AgentConfig | PPOConfig = field(default_factory=AgentConfig)
     run: RunConfig = field(default_factory=RunConfig)
     imitation: ImitationConfig = field(default_factory=ImitationConfig)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -341,9 +388,9 @@ def _check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
     return value
 
 
-def validate(cfg: AgentConfig | RunConfig | ImitationConfig, section: str | None = None) -> None:
+def validate(cfg: AgentConfig | PPOConfig | RunConfig | ImitationConfig, section: str | None = None) -> None:
     """Raise ValueError naming the first field whose value is of the wrong type or range."""
-    section = section or {AgentConfig: "agent", RunConfig: "run",
+    section = section or {AgentConfig: "agent", PPOConfig: "agent", RunConfig: "run",
                           ImitationConfig: "imitation"}[type(cfg)]
     for f in dataclasses.fields(cfg):
         setattr(cfg, f.name, _check_value(section, f, getattr(cfg, f.name)))
@@ -373,11 +420,18 @@ def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConf
     algo = algo or agent_values.get("algo", "sd3")
     if algo not in ALGOS:
         raise ValueError(f"agent.algo = {algo!r} is not allowed; must be one of {ALGOS}")
-    agent = preset(data.get("preset", "paper"), algo)
-    _apply("agent", agent, _upgrade_agent_values(agent_values))
+    if algo == "ppo":
+        if "preset" in data:
+            raise ValueError("preset: presets are for ddpg/td3/sd3; PPO's defaults are PPOConfig's")
+        agent = _apply("agent", PPOConfig(), agent_values)
+    else:
+        agent = preset(data.get("preset", "paper"), algo)
+        _apply("agent", agent, _upgrade_agent_values(agent_values))
     agent.algo = algo
     run = _apply("run", RunConfig(), data.get("run", {}))
     imitation = _apply("imitation", ImitationConfig(), data.get("imitation", {}))
+    if algo == "ppo" and imitation.enabled:
+        raise ValueError("imitation.teacher: PPO learns alone; imitation is for ddpg/td3/sd3")
     env_kwargs = data.get("env_kwargs", {})
     if not isinstance(env_kwargs, dict):
         raise ValueError("[env_kwargs] must be a table")

@@ -19,6 +19,7 @@ from safetensors.torch import load_file, save
 from rocketland.agents.config import SD3_ACTION_SELECTIONS
 from rocketland.agents.core import OffPolicyAgent, sd3_select_action
 from rocketland.agents.networks import Actor, Critic
+from rocketland.agents.ppo import PPOActor
 from rocketland.io import atomic_write_bytes
 
 POLICY_FORMAT = "rocketland-policy/1"
@@ -96,6 +97,8 @@ class LoadedPolicy:
         self.nets: dict[str, torch.nn.Module] = {}
         for name in names:
             cls = Actor if name.startswith("actor") else Critic
+            if self.algo == "ppo":
+                cls = PPOActor
             prefix = f"{name}."
             # networks of a run with agent.obs_normalization carry its statistics
             baked = ({"obs_norm": f"{prefix}obs_norm.mean" in tensors}

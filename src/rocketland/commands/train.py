@@ -31,8 +31,8 @@ def _steps(text: str) -> int:
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "train", help="train a DDPG/TD3/SD3 agent (resumable)",
-        description="Train an off-policy agent. Logs go to RUN_DIR/metrics.csv and "
+        "train", help="train a DDPG/TD3/SD3/PPO agent (resumable)",
+        description="Train an agent (DDPG, TD3, SD3 or PPO). Logs go to RUN_DIR/metrics.csv and "
         "RUN_DIR/tb (TensorBoard); checkpoints to RUN_DIR/checkpoints; the final policy to "
         "RUN_DIR/policy.json + policy.safetensors. Ctrl-C and re-run with --resume.")
     p.add_argument("--algo", choices=ALGOS, help="algorithm (default: sd3, or the config's)")
@@ -57,7 +57,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from rocketland.training import Trainer
+    from rocketland.training import make_trainer, resume_trainer
 
     progress = not args.no_progress
     if args.resume:
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
                                             ("--init-policy", args.init_policy)) if value is not None]
         if ignored:
             raise ValueError(f"--resume continues the saved configuration; drop {', '.join(ignored)}")
-        trainer = Trainer.resume(args.run_dir, total_steps=args.total_steps, progress=progress)
+        trainer = resume_trainer(args.run_dir, total_steps=args.total_steps, progress=progress)
     else:
         cfg = load_config(args.config, args.algo) if args.config else config_from_dict({}, args.algo)
         overrides = {"seed": args.seed, "total_steps": args.total_steps, "env_id": args.env,
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.run = dataclasses.replace(cfg.run, **{k: v for k, v in overrides.items()
                                                    if v is not None})
         validate(cfg.run)
-        trainer = Trainer(cfg, args.run_dir, progress=progress)
+        trainer = make_trainer(cfg, args.run_dir, progress=progress)
     cfg = trainer.cfg
     agent = trainer.agent
     arithmetic = "" if not hasattr(agent, "dtype") else (

@@ -1,0 +1,333 @@
+"""The PPO training loop: rollouts of ``num_steps`` over ``num_envs`` parallel envs, GAE, a
+clipped-surrogate update, logs, periodic evaluation, checkpoints; selected by ``algo = "ppo"``
+in ``rocketland train``.
+
+It shares the off-policy trainer's run directory layout, metrics log, evaluation and
+checkpoint format (:mod:`rocketland.training`); a checkpoint holds no replay buffer, only the
+networks, the observation normaliser, Adam's state and the random generators. Checkpoints fall
+on rollout boundaries, where every env starts afresh from a seed derived from (run seed,
+segment), as in the off-policy trainer: a resumed run equals an uninterrupted one bit for bit.
+
+Time limits (``truncated``) are not failures: the reward of a cut step gets ``gamma V(s_T)``
+of the final observation, so the advantage treats it as the episode going on (CleanRL's
+continuous PPO leaves this out; Pardo et al. 2018 show why it matters).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rocketland.agents.config import PPOConfig, TrainConfig, config_from_dict
+from rocketland.agents.policy import atomic_save_safetensors, save_policy
+from rocketland.agents.ppo import PPOAgent, gae
+from rocketland.io import atomic_write_bytes
+from rocketland.training import (
+    CHECKPOINT_FORMAT,
+    SUCCESS_WINDOW,
+    ActionScaler,
+    Checkpoint,
+    MetricsLog,
+    _sha256,
+    choose_num_threads,
+    configure_torch,
+    episode_success,
+    evaluate,
+    evaluation_env_kwargs,
+    load_checkpoint,
+    machine_description,
+    make_vector_env,
+    resolve_device,
+    segment_seed,
+    training_record,
+)
+
+SUCCESS_MARK = 0.95  # the policy record notes the first periodic evaluation at or above this C1 rate
+
+
+class _DeterministicActor:
+    """The ``agent.act(obs) -> actions in [-1, 1]`` face that :func:`training.evaluate` calls."""
+
+    def __init__(self, agent: PPOAgent):
+        self.agent = agent
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.agent.device)
+        return self.agent.actor(obs_t).cpu().numpy()
+
+
+class PPOTrainer:
+    """``PPOTrainer(cfg, run_dir).train()``; ``PPOTrainer.resume(run_dir).train()`` continues."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, progress: bool = True,
+                 tensorboard: bool = True, _checkpoint: Checkpoint | None = None):
+        if not isinstance(cfg.agent, PPOConfig):
+            raise ValueError("PPOTrainer needs agent.algo = 'ppo'")
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.progress, self.tensorboard = progress, tensorboard
+        run, pc = cfg.run, cfg.agent
+        if _checkpoint is None and (self.run_dir / "checkpoints" / "latest.json").exists():
+            raise ValueError(f"{self.run_dir} already holds a run; pass --resume to continue "
+                             "it or choose another --run-dir")
+        if run.init_policy:
+            raise ValueError("run.init_policy: PPO runs start from scratch")
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.device = resolve_device(run.device)
+        self.num_threads = (int(_checkpoint.state.get("num_threads", 0)) if _checkpoint
+                            else 0) or choose_num_threads(run.num_threads)
+        configure_torch(cfg, self.device, self.num_threads)
+        random.seed(run.seed)
+        torch.manual_seed(run.seed)
+        self.rng = np.random.default_rng(run.seed)
+
+        self.envs = make_vector_env(run.env_id, run.num_envs, cfg.env_kwargs)
+        self.eval_envs = make_vector_env(run.env_id, run.eval_episodes, evaluation_env_kwargs(cfg.env_kwargs))
+        obs_space, act_space = self.envs.single_observation_space, self.envs.single_action_space
+        if len(obs_space.shape) != 1:
+            raise ValueError(f"need a flat observation vector, got shape {obs_space.shape}")
+        self.scaler = ActionScaler(act_space)
+        self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+        self.agent = PPOAgent(self.obs_dim, self.act_dim, pc, self.device, run.seed)
+        self.batch_size = run.num_envs * pc.num_steps
+        if self.batch_size < pc.num_minibatches:
+            raise ValueError(f"agent.num_minibatches = {pc.num_minibatches} exceeds the rollout "
+                             f"of num_envs x num_steps = {self.batch_size} samples")
+
+        self.global_step = 0
+        self.segment = 0
+        self.episodes = 0
+        self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
+        self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
+        self.last_eval: dict[str, float] = {}
+        self.first_success_mark: dict[str, float] | None = None
+        self.wall_clock_before = 0.0
+        self._process_start = time.perf_counter()
+        csv_offset = None
+        if _checkpoint is not None:
+            csv_offset = self._restore(_checkpoint)
+        self.log = MetricsLog(self.run_dir, csv_offset, self.global_step, tensorboard)
+        if _checkpoint is None:
+            atomic_write_bytes(self.run_dir / "config.json",
+                               (json.dumps(cfg.to_dict(), indent=2) + "\n").encode())
+
+    # --- resume and checkpoints ------------------------------------------------------------
+    @classmethod
+    def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
+               progress: bool = True, tensorboard: bool = True) -> PPOTrainer:
+        checkpoint = load_checkpoint(run_dir)
+        try:
+            cfg = config_from_dict(checkpoint.state["config"])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"checkpoint state lacks a valid config: {exc}") from exc
+        if total_steps is not None:
+            cfg.run.total_steps = total_steps
+        return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard, _checkpoint=checkpoint)
+
+    def _restore(self, ckpt: Checkpoint) -> int:
+        s = ckpt.state
+        try:
+            self.agent.load_state_tensors(ckpt.tensors)
+            self.global_step = int(s["global_step"])
+            self.segment = int(s["next_segment"])
+            self.episodes = int(s["episodes"])
+            self.recent_success.extend(float(x) for x in s["recent_success"])
+            self.recent_return.extend(float(x) for x in s["recent_return"])
+            self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
+            self.first_success_mark = s.get("first_success_mark")
+            self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
+            self.rng.bit_generator.state = s["rng"]["numpy"]
+            version, internal, gauss = s["rng"]["python"]
+            random.setstate((version, tuple(internal), gauss))
+            torch.set_rng_state(ckpt.tensors["rng.torch_global"])
+            return int(s["csv_offset"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ValueError(f"checkpoint state is incomplete or invalid: {exc}") from exc
+
+    def wall_clock_s(self) -> float:
+        return self.wall_clock_before + time.perf_counter() - self._process_start
+
+    def save_checkpoint(self) -> Path:
+        import shutil
+
+        ckpt_root = self.run_dir / "checkpoints"
+        ckpt_dir = ckpt_root / f"step_{self.global_step:012d}"
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        tensors = self.agent.state_tensors()
+        tensors["rng.torch_global"] = torch.get_rng_state()
+        atomic_save_safetensors(tensors, ckpt_dir / "agent.safetensors")
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "global_step": self.global_step,
+            "next_segment": self.segment + 1,
+            "episodes": self.episodes,
+            "num_updates": self.agent.num_updates,
+            "num_threads": self.num_threads,
+            "wall_clock_s": self.wall_clock_s(),
+            "machine": machine_description(),
+            "recent_success": list(self.recent_success),
+            "recent_return": list(self.recent_return),
+            "last_eval": self.last_eval,
+            "first_success_mark": self.first_success_mark,
+            "csv_offset": self.log.offset(),
+            "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
+                    "torch_global": "agent.safetensors:rng.torch_global",
+                    "torch_action_noise": "agent.safetensors:rng.noise_gen"},
+            "config": self.cfg.to_dict(),
+        }
+        atomic_write_bytes(ckpt_dir / "state.json", (json.dumps(state, indent=1) + "\n").encode())
+        files = {name: _sha256(ckpt_dir / name) for name in ("agent.safetensors", "state.json")}
+        pointer = {"format": CHECKPOINT_FORMAT, "directory": ckpt_dir.name,
+                   "global_step": self.global_step, "files": files}
+        atomic_write_bytes(ckpt_root / "latest.json", (json.dumps(pointer, indent=1) + "\n").encode())
+        for old in ckpt_root.glob("step_*"):
+            if old.is_dir() and old.name != ckpt_dir.name:
+                shutil.rmtree(old, ignore_errors=True)
+        return ckpt_dir
+
+    # --- the loop --------------------------------------------------------------------------
+    def _start_segment(self) -> np.ndarray:
+        obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
+        self.ep_return = np.zeros(self.cfg.run.num_envs)
+        self.ep_length = np.zeros(self.cfg.run.num_envs, dtype=np.int64)
+        return obs
+
+    def _run_eval(self) -> None:
+        self.last_eval = evaluate(_DeterministicActor(self.agent), self.eval_envs, self.scaler,
+                                  self.cfg.run.eval_seed)
+        for tag, value in self.last_eval.items():
+            self.log.log(self.global_step, tag, value)
+        rate = self.last_eval.get("eval/success_rate")
+        if self.first_success_mark is None and rate is not None and rate >= SUCCESS_MARK:
+            self.first_success_mark = {"success_rate": rate, "env_steps": self.global_step,
+                                       "wall_clock_s": round(self.wall_clock_s(), 1)}
+
+    def _learning_rate(self) -> float:
+        pc = self.cfg.agent
+        if pc.lr_schedule != "linear":
+            return float(self.agent.optimizer.param_groups[0]["lr"])
+        frac = 1.0 - self.global_step / self.cfg.run.total_steps
+        return pc.learning_rate * max(frac, pc.lr_final_fraction)
+
+    def train(self, *, _stop_after: int | None = None) -> dict[str, Any]:
+        """Run to ``run.total_steps`` env steps (whole rollouts). ``_stop_after`` (tests)
+        simulates a crash after that many env steps, without a final checkpoint."""
+        run, pc = self.cfg.run, self.cfg.agent
+        n, steps, dev = run.num_envs, pc.num_steps, self.device
+        obs = self._start_segment()
+        buf = {"obs": torch.zeros(steps, n, self.obs_dim, device=dev),
+               "actions": torch.zeros(steps, n, self.act_dim, device=dev),
+               "logp": torch.zeros(steps, n, device=dev), "values": torch.zeros(steps, n, device=dev),
+               "rewards": torch.zeros(steps, n, device=dev), "dones": torch.zeros(steps, n, device=dev)}
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=run.total_steps, initial=self.global_step, unit="step",
+                       dynamic_ncols=True, smoothing=0.05, mininterval=1.0)
+        start_time, start_step = time.perf_counter(), self.global_step
+        while self.global_step < run.total_steps:
+            if pc.lr_schedule == "linear":
+                self.agent.optimizer.param_groups[0]["lr"] = self._learning_rate()
+            # 1. rollout
+            for t in range(steps):
+                obs_t = torch.as_tensor(obs, device=dev)
+                action, logp, value = self.agent.act(obs_t)
+                env_action = self.scaler.to_env(np.clip(action.cpu().numpy(), -1.0, 1.0))
+                next_obs, reward, terminated, truncated, infos = self.envs.step(env_action)
+                done = terminated | truncated
+                learn_reward = reward * pc.reward_scale
+                cut = truncated & ~terminated
+                if cut.any():  # a time limit is not an end: bootstrap from the final observation
+                    final_obs = np.stack([infos["final_obs"][i] for i in np.flatnonzero(cut)]).astype(np.float32)
+                    final = torch.as_tensor(final_obs, device=dev)
+                    learn_reward = learn_reward.copy()
+                    learn_reward[cut] += pc.gamma * self.agent.value(final).cpu().numpy()
+                buf["obs"][t], buf["actions"][t], buf["logp"][t], buf["values"][t] = obs_t, action, logp, value
+                buf["rewards"][t] = torch.as_tensor(learn_reward, dtype=torch.float32, device=dev)
+                buf["dones"][t] = torch.as_tensor(done, dtype=torch.float32, device=dev)
+                self.global_step += n
+                self.ep_return += reward
+                self.ep_length += 1
+                for i in np.flatnonzero(done):
+                    self._finish_episode(i, infos)
+                obs = next_obs
+            # 2. advantages and the update
+            next_value = self.agent.value(torch.as_tensor(obs, device=dev))
+            adv, returns = gae(buf["rewards"], buf["values"], buf["dones"], next_value, pc.gamma, pc.gae_lambda)
+            batch = {"obs": buf["obs"].reshape(-1, self.obs_dim), "actions": buf["actions"].reshape(-1, self.act_dim),
+                     "logp": buf["logp"].reshape(-1), "advantages": adv.reshape(-1),
+                     "returns": returns.reshape(-1), "values": buf["values"].reshape(-1)}
+            metrics = self.agent.update(batch, self.rng)
+            # the normaliser learns the rollout's observations after the update, so that a
+            # rollout and its update see the same normalisation (the first ratio is exactly 1)
+            self.agent.actor.obs_norm.update(batch["obs"])
+            # 3. log, evaluate, checkpoint (at rollout boundaries)
+            sps = (self.global_step - start_step) / max(time.perf_counter() - start_time, 1e-9)
+            for tag, value in {**metrics, "charts/SPS": sps}.items():
+                self.log.log(self.global_step, tag, float(value))
+            if run.eval_every and self._crossed(run.eval_every):
+                self._run_eval()
+            if bar is not None:
+                bar.update(self.batch_size)
+                bar.set_postfix(self._postfix(sps), refresh=False)
+            if _stop_after is not None and self.global_step >= _stop_after:
+                if bar is not None:
+                    bar.close()
+                self.log.close()
+                return {"global_step": self.global_step, "stopped": True}
+            if run.checkpoint_every and self._crossed(run.checkpoint_every) \
+                    and self.global_step < run.total_steps:
+                self.save_checkpoint()
+                self.segment += 1
+                obs = self._start_segment()
+        if bar is not None:
+            bar.close()
+        if not run.eval_every or not self._crossed(run.eval_every):
+            self._run_eval()
+        self.save_checkpoint()
+        record = training_record(self.cfg, self.global_step, self.episodes, self.agent.num_updates,
+                                 self.wall_clock_s(), machine_description(), self.last_eval)
+        record["first_eval_at_95"] = self.first_success_mark
+        save_policy(self.agent, self.run_dir, env_id=run.env_id, env_kwargs=self.cfg.env_kwargs,
+                    action_low=self.scaler.low, action_high=self.scaler.high, training=record)
+        self.log.close()
+        self.envs.close()
+        self.eval_envs.close()
+        return {"global_step": self.global_step, "episodes": self.episodes,
+                "eval": dict(self.last_eval), "policy": str(self.run_dir / "policy.json")}
+
+    def _crossed(self, every: int) -> bool:
+        """Whether the last rollout passed a multiple of ``every`` env steps."""
+        return self.global_step // every > (self.global_step - self.batch_size) // every
+
+    def _finish_episode(self, i: int, infos: dict[str, Any]) -> None:
+        self.episodes += 1
+        self.recent_return.append(float(self.ep_return[i]))
+        self.log.log(self.global_step, "charts/episodic_return", float(self.ep_return[i]))
+        self.log.log(self.global_step, "charts/episodic_length", int(self.ep_length[i]))
+        success = episode_success(infos, i)
+        if success is not None:
+            self.recent_success.append(float(success))
+            self.log.log(self.global_step, "charts/success_rate", float(np.mean(self.recent_success)))
+        self.ep_return[i], self.ep_length[i] = 0.0, 0
+
+    def _postfix(self, sps: float) -> dict[str, str]:
+        post = {"ep": str(self.episodes), "sps": f"{sps:.0f}"}
+        if self.recent_return:
+            post["return"] = f"{np.mean(self.recent_return):.1f}"
+        if self.recent_success:
+            post["success"] = f"{100 * np.mean(self.recent_success):.0f}%"
+        if "eval/success_rate" in self.last_eval:
+            post["eval C1"] = f"{100 * self.last_eval['eval/success_rate']:.0f}%"
+        return post
+
+
+__all__ = ["PPOTrainer"]
