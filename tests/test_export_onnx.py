@@ -217,3 +217,22 @@ def test_onnx_from_a_training_run_checkpoint(tmp_path):
     sidecar = json.loads(out.with_name("run.onnx.json").read_text())
     assert sidecar["source_policy"]["file"] == str(run_dir)
     assert not list(tmp_path.glob("policy*"))  # the intermediate policy file is not left behind
+
+
+def test_ppo_policy_exports_with_its_observation_normaliser_in_the_graph(tmp_path):
+    import torch
+
+    from rocketland.agents.config import PPOConfig
+    from rocketland.agents.ppo import PPOAgent
+
+    agent = PPOAgent(24, 3, PPOConfig())
+    norm = agent.actor.obs_norm
+    with torch.no_grad():  # statistics far from (0, 1), so a graph without them would differ
+        norm.mean.copy_(torch.linspace(-2, 2, 24))
+        norm.var.copy_(torch.linspace(0.1, 3, 24))
+    path = save_policy(agent, tmp_path, env_id="rocketland/RocketLanding-v0", env_kwargs={},
+                       action_low=-np.ones(3), action_high=np.ones(3))
+    result = export_onnx(path, tmp_path / "ppo.onnx")
+    policy, model = load_policy(path), OnnxPolicy(result["model"])
+    obs = recorded_observations(policy, 1_000)
+    assert result["max_abs_diff"] <= 1e-5 and np.abs(model(obs) - policy(obs)).max() <= 1e-5
