@@ -33,6 +33,9 @@ CASES = {
     "tumbling": ({"failure": {"max_angular_rate": 0.02}}, 150),
     "flight_time_limit": ({"failure": {"max_flight_time": 1.5}}, 100),
     "time_limit": ({"max_episode_steps": 12}, 100),
+    # a vehicle at the edges of validation (1 cm long, 45 deg gimbal) whose first step diverges
+    "non_finite_state": ({"vehicle": {"radius": 0.001, "length": 0.01, "nozzle_arm": 0.01,
+                                      "gimbal_max_deg": 45.0}}, 20),
 }
 
 

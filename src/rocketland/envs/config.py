@@ -18,7 +18,19 @@ from rocketland.physics.validation import require_fields, require_in_range
 OBSERVATION_MODES = ("extended", "paper", "field")
 # the ways an episode can end without C1 (names of rocketland.envs.task.END_REASONS)
 FAILURE_REASONS = ("landed_outside_zone", "landed_too_fast", "landed_tilted", "tilt_limit",
-                   "out_of_bounds", "tumbling", "out_of_propellant", "flight_time_limit")
+                   "out_of_bounds", "tumbling", "out_of_propellant", "flight_time_limit",
+                   "non_finite_state")
+
+# Physical bounds of a start state (sampled from InitialStateRanges or set exactly with
+# reset(options={"initial_state": ...})); a start outside them is refused, naming the field.
+START_MAX_HORIZONTAL = 1e5  # m, |x| and |z|
+START_MAX_ALTITUDE = 1e5  # m, y in (0, this]
+START_MAX_SPEED = 3000.0  # m/s, each velocity component (a landing burn starts far below this)
+START_MAX_ANGLE_DEG = 360.0  # deg, each Euler angle
+START_MAX_RATE = 100.0  # rad/s, each body rate; also at most MAX_TURN_PER_STEP / (dt / substeps)
+MAX_TURN_PER_STEP = 2.0  # rad: RK4 integrates the attitude sanely while a body rate turns the
+#   body by at most ~2 rad per integration step (stable to 2.8); at 10 rad one step diverges
+LOW_START_DECELERATION = 9.0  # m/s^2, descent profile of InitialStateRanges' low starts
 
 
 _require = require_in_range
@@ -49,6 +61,11 @@ class InitialStateRanges:
             per env step than full descents give.
         low_start_altitude: m, (low, high) height range of those starts.
         low_start_speed_factor: (low, high) of their descent-speed factor.
+
+    Every start must lie inside the physical start bounds (``START_MAX_*`` in this module:
+    |x|, |z| <= 1e5 m, 0 < y <= 1e5 m, each velocity component within +-3000 m/s, angles
+    within +-360 deg, body rates within +-100 rad/s and +-2 rad per integration step); ranges
+    that could draw a start outside them are refused here.
     """
 
     x_range: tuple[float, float] = (-500.0, 500.0)
@@ -69,21 +86,51 @@ class InitialStateRanges:
     def __post_init__(self) -> None:
         owner = "InitialStateRanges"
         require_fields(self, {"low_start_fraction": (0.0, 1.0)})
-        for name in ("x_range", "z_range", "vx_range", "vz_range", "pitch_range_deg",
-                     "yaw_range_deg", "low_start_altitude", "low_start_speed_factor"):
-            low, high = getattr(self, name)
-            _require(owner, name + "[0]", low, -1e5, 1e5)
-            _require(owner, name + "[1]", high, low, 1e5)
+        bounds = {"x_range": START_MAX_HORIZONTAL, "z_range": START_MAX_HORIZONTAL,
+                  "vx_range": START_MAX_SPEED, "vz_range": START_MAX_SPEED,
+                  "pitch_range_deg": START_MAX_ANGLE_DEG, "yaw_range_deg": START_MAX_ANGLE_DEG}
+        for name, bound in bounds.items():
+            low, high = _pair(owner, name, getattr(self, name))
+            _require(owner, name + "[0]", low, -bound, bound)
+            _require(owner, name + "[1]", high, low, bound)
+        low, high = _pair(owner, "low_start_altitude", self.low_start_altitude)
+        _require(owner, "low_start_altitude[0]", low, 1.0, 20_000.0)
+        _require(owner, "low_start_altitude[1]", high, low, 20_000.0)
+        low, high = _pair(owner, "low_start_speed_factor", self.low_start_speed_factor)
+        _require(owner, "low_start_speed_factor[0]", low, 0.0, 10.0)
+        _require(owner, "low_start_speed_factor[1]", high, low, 10.0)
+        fastest = high * math.sqrt(2.0 * LOW_START_DECELERATION * self.low_start_altitude[1])
+        widest = max(abs(v) for v in (*self.x_range, *self.z_range)) * self.low_start_altitude[1] / self.altitude
+        if self.low_start_fraction > 0.0 and widest > START_MAX_HORIZONTAL:
+            raise ValueError(
+                f"{owner}.low_start_altitude[1] = {self.low_start_altitude[1]!r} m over altitude = "
+                f"{self.altitude!r} m scales the x/z offsets to {widest:.3g} m; the start bound is "
+                f"{START_MAX_HORIZONTAL:g} m")
+        if self.low_start_fraction > 0.0 and fastest > START_MAX_SPEED:
+            raise ValueError(
+                f"{owner}.low_start_speed_factor[1] = {high!r} at low_start_altitude[1] = "
+                f"{self.low_start_altitude[1]!r} m starts at {fastest:.0f} m/s; the start speed "
+                f"bound is {START_MAX_SPEED:.0f} m/s (factor x sqrt(2 x 9 m/s^2 x height))")
         require_fields(self, {"altitude": (1.0, 20_000.0), "vy": (-1000.0, 1000.0),
                               "roll_deg": (-180.0, 180.0), "mass": (1.0, 1e7)})
-        if len(self.angular_velocity) != 3:
-            raise ValueError("InitialStateRanges.angular_velocity must have 3 entries")
+        rates = self.angular_velocity
+        if isinstance(rates, str) or not hasattr(rates, "__len__") or len(rates) != 3:
+            raise ValueError(f"{owner}.angular_velocity must have 3 entries (rad/s), got {rates!r}")
+        for i, w in enumerate(rates):
+            _require(owner, f"angular_velocity[{i}]", w, -START_MAX_RATE, START_MAX_RATE)
 
     def lows_highs(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the six randomised quantities, in sampling order: x, z, vx, vz, phi, psi."""
         ranges = (self.x_range, self.z_range, self.vx_range, self.vz_range,
                   self.pitch_range_deg, self.yaw_range_deg)
         return np.array([r[0] for r in ranges]), np.array([r[1] for r in ranges])
+
+
+def _pair(owner: str, name: str, value) -> tuple:
+    """``value`` as a (low, high) pair, or a ValueError naming the field."""
+    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ValueError(f"{owner}.{name} must be a (low, high) pair, got {value!r}")
+    return tuple(value)
 
 
 @dataclass(frozen=True)
@@ -345,6 +392,25 @@ class LandingConfig:
             raise ValueError(
                 f"initial.mass ({self.initial.mass} kg) must exceed vehicle.dry_mass "
                 f"({self.vehicle.dry_mass} kg)")
+        rate = self.max_start_rate
+        for i, w in enumerate(self.initial.angular_velocity):
+            _require("LandingConfig", f"initial.angular_velocity[{i}]", w, -rate, rate)
+        if self.failure.max_angular_rate > MAX_TURN_PER_STEP / self.integration_step:
+            raise ValueError(
+                f"failure.max_angular_rate must be in [0.01, {MAX_TURN_PER_STEP / self.integration_step:g}] "
+                f"rad/s with dt = {self.dt} s and substeps = {self.substeps} (at most "
+                f"{MAX_TURN_PER_STEP} rad per integration step), got {self.failure.max_angular_rate!r}")
+
+    @property
+    def integration_step(self) -> float:
+        """s, one RK4 step: ``dt / substeps``."""
+        return self.dt / self.substeps
+
+    @property
+    def max_start_rate(self) -> float:
+        """rad/s, the bound of each start body rate: ``START_MAX_RATE``, and at most
+        ``MAX_TURN_PER_STEP`` rad per integration step."""
+        return min(START_MAX_RATE, MAX_TURN_PER_STEP / self.integration_step)
 
     # keyword arguments accepted by the env constructors, besides whole sub-configs
     SHORTCUTS = {

@@ -7,7 +7,8 @@ action clip, control mapping, the RK4 step (the very :func:`~rocketland.physics.
 the batched kernels call), the Euler angles, the failure checks, the observation and the
 reward terms.
 
-It only finishes steps on which the episode goes on. Where the rocket touches the ground or
+It only finishes steps on which the episode goes on. Where the rocket touches the ground, the
+integrated state diverges (non-finite or beyond the task's numerical envelope), or
 any end condition holds (or is within 1e-9 deg of the tilt limit), it returns
 :data:`NEEDS_TASK` and the caller runs that step through :meth:`LandingTask.step` itself, so
 touchdown location, landing judgement, failure prices and terminal reward terms have one
@@ -28,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from rocketland.envs.config import LandingConfig
+from rocketland.envs.task import ENVELOPE_POSITION, ENVELOPE_RATE, ENVELOPE_VELOCITY
 from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.kernels import rk4_step
 
@@ -259,6 +261,15 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
     control[1] = c[C_GIMBAL] * prev[1]
     control[2] = c[C_GIMBAL] * prev[2]
     rk4_step(state, control, c[C_DT], int(c[C_SUBSTEPS]), p, nxt)
+    for j in range(14):  # a diverged step (rocketland.envs.task.diverged) is the task's
+        if not math.isfinite(nxt[j]):
+            return NEEDS_TASK
+    if max(abs(nxt[0]), abs(nxt[1]), abs(nxt[2])) > ENVELOPE_POSITION:
+        return NEEDS_TASK
+    if max(abs(nxt[3]), abs(nxt[4]), abs(nxt[5])) > ENVELOPE_VELOCITY:
+        return NEEDS_TASK
+    if max(abs(nxt[10]), abs(nxt[11]), abs(nxt[12])) > ENVELOPE_RATE:
+        return NEEDS_TASK
     if nxt[1] <= 0.0:
         return NEEDS_TASK  # touchdown inside the period
     # end conditions, as LandingTask.step checks them

@@ -60,6 +60,11 @@ class RocketLandingEnv(gym.Env):
     ``info["success"]``, the stricter +-5 m zone ``info["success_5m"]``. Also terminates, as a
     failure, on tilting beyond 45 deg, body rates beyond 2 rad/s, leaving the region (|x| or
     |z| > 1500 m, y > 3500 m), or running out of propellant; ``info["end_reason"]`` names it.
+    Should the integrated state ever diverge (non-finite, or beyond the numerical envelope of
+    :func:`~rocketland.envs.task.diverged`), the episode ends as ``"non_finite_state"`` with the
+    last finite state and a finite observation; the landing judgement never sees it. Starts
+    outside the physical start bounds (:mod:`rocketland.envs.config`, ``START_MAX_*``) are
+    refused. Stepping a terminated episode raises ``RuntimeError`` until ``reset()``.
     The registration truncates at 400 steps (40 s at dt = 0.1 s).
 
     ## Arguments
@@ -95,6 +100,7 @@ class RocketLandingEnv(gym.Env):
         # through the task (same transitions, slower)
         self._fast = self.config.observation != "field"
         self._state: np.ndarray | None = None  # (1, 14)
+        self._ended = ""  # end reason once the episode has terminated
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
         self._propellant_used = 0.0
@@ -122,6 +128,7 @@ class RocketLandingEnv(gym.Env):
         self._start_mass = float(state[13])
         self._prev_action = np.zeros((1, ACTION_DIM))
         self._steps = 0
+        self._ended = ""
         self._track = [state[0:3].copy()]
         if not self._fast:
             return self.task.observe(self._state, self._prev_action)[0], self._info()
@@ -133,6 +140,8 @@ class RocketLandingEnv(gym.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            raise RuntimeError(f"the episode has ended ({self._ended}); call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (ACTION_DIM,):
             a = validate_actions(action, 1)[0]  # (1, 3) is accepted; other shapes raise
@@ -180,6 +189,7 @@ class RocketLandingEnv(gym.Env):
         info["propellant_used_step"] = float(mass_before - nxt[0, 13])
         if terminated[0]:
             info.update(self._episode_outcome(outcome))
+            self._ended = info["end_reason"]
         return obs, float(reward[0]), bool(terminated[0]), False, info
 
     def _fast_info(self, state: np.ndarray, euler_deg: np.ndarray) -> dict:

@@ -9,7 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from rocketland.envs.config import LandingConfig, gaussian_density
+from rocketland.envs.config import (
+    LOW_START_DECELERATION,
+    START_MAX_ALTITUDE,
+    START_MAX_ANGLE_DEG,
+    START_MAX_HORIZONTAL,
+    START_MAX_SPEED,
+    LandingConfig,
+    gaussian_density,
+)
 from rocketland.physics import initial_state
 from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.frames import quat_to_euler, quat_to_matrix
@@ -29,7 +37,11 @@ RATE_SCALE = 0.5  # rad/s
 FINE_POSITION_SCALE = np.array([20.0, 50.0, 20.0])  # m
 FINE_VELOCITY_SCALE = np.array([2.0, 5.0, 2.0])  # m/s
 OBS_BOUND = 10.0
-LOW_START_DECELERATION = 9.0  # m/s^2, profile of InitialStateRanges' low starts
+# the numerical envelope: an integrated state beyond it (or non-finite) has diverged, and the
+# episode ends with "non_finite_state" (no landing rocket is within orders of magnitude of it)
+ENVELOPE_POSITION = 1e8  # m, each position component
+ENVELOPE_VELOCITY = 1e6  # m/s, each velocity component
+ENVELOPE_RATE = 1e4  # rad/s, each body rate
 STATE_KEYS = ("position", "velocity", "euler_deg", "angular_velocity", "mass")
 
 END_REASONS = (
@@ -44,7 +56,18 @@ END_REASONS = (
     "out_of_propellant",
     "flight_time_limit",
     "time_limit",
+    "non_finite_state",  # the integrated state diverged (non-finite or beyond the envelope)
 )
+
+
+def diverged(states: np.ndarray) -> np.ndarray:
+    """(N,) bool: which (N, 14) states are non-finite or beyond the numerical envelope."""
+    with np.errstate(invalid="ignore"):
+        bad = ~np.all(np.isfinite(states), axis=1)
+        bad |= np.max(np.abs(states[:, 0:3]), axis=1) > ENVELOPE_POSITION
+        bad |= np.max(np.abs(states[:, 3:6]), axis=1) > ENVELOPE_VELOCITY
+        bad |= np.max(np.abs(states[:, 10:13]), axis=1) > ENVELOPE_RATE
+    return bad
 
 
 def validate_actions(actions, n: int) -> np.ndarray:
@@ -104,15 +127,36 @@ class LandingTask:
             if key not in spec:
                 raise ValueError(f"initial_state needs '{key}' (launch frame, [x, y, z])")
         init = self.config.initial
-        mass = float(spec.get("mass", init.mass))
+        try:
+            mass = float(spec.get("mass", init.mass))
+        except (TypeError, ValueError):
+            raise ValueError(f"initial_state mass must be a number of kg, got {spec.get('mass')!r}") from None
         if not np.isfinite(mass) or not self.config.vehicle.dry_mass < mass <= 1e7:
             raise ValueError(
                 f"initial_state mass must be in ({self.config.vehicle.dry_mass}, 1e7] kg, got {mass}")
-        x = initial_state(spec["position"], spec["velocity"],
-                          euler_deg=spec.get("euler_deg", (-90.0, 0.0, init.roll_deg)),
-                          angular_velocity=spec.get("angular_velocity", (0.0, 0.0, 0.0)), mass=mass)
-        if x[1] <= 0:
-            raise ValueError(f"initial_state position y must be > 0 m (above the pad), got {x[1]}")
+        values = {"position": spec["position"], "velocity": spec["velocity"],
+                  "euler_deg": spec.get("euler_deg", (-90.0, 0.0, init.roll_deg)),
+                  "angular_velocity": spec.get("angular_velocity", (0.0, 0.0, 0.0))}
+        for key, value in values.items():
+            try:
+                values[key] = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"initial_state {key} must be 3 numbers, got {value!r}") from None
+        x = initial_state(values["position"], values["velocity"], euler_deg=values["euler_deg"],
+                          angular_velocity=values["angular_velocity"], mass=mass)
+        if not 0.0 < x[1] <= START_MAX_ALTITUDE:
+            raise ValueError(f"initial_state position y must be in (0, {START_MAX_ALTITUDE:g}] m "
+                             f"(above the pad), got {x[1]}")
+        rate = self.config.max_start_rate
+        for key, bound, unit, index in (("position", START_MAX_HORIZONTAL, "m", (0, 2)),
+                                        ("velocity", START_MAX_SPEED, "m/s", (0, 1, 2)),
+                                        ("euler_deg", START_MAX_ANGLE_DEG, "deg", (0, 1, 2)),
+                                        ("angular_velocity", rate, "rad/s", (0, 1, 2))):
+            for i in index:
+                v = float(values[key][i])
+                if not -bound <= v <= bound:
+                    raise ValueError(f"initial_state {key}[{i}] must be in [{-bound:g}, {bound:g}] "
+                                     f"{unit}, got {v!r}")
         return x
 
     # -- observation --------------------------------------------------------------------------------
@@ -193,9 +237,14 @@ class LandingTask:
         controls = np.ascontiguousarray(cfg.vehicle.action_to_control(actions))
         nxt = np.empty_like(states)
         self.model.step_unchecked(states, controls, cfg.dt, cfg.substeps, nxt)
-
-        touchdown = nxt[:, 1] <= 0.0
+        # a diverged step keeps the last finite state; the episode ends "non_finite_state"
+        bad = diverged(nxt)
         burn_fraction = np.ones(n)
+        if np.any(bad):
+            nxt[bad] = states[bad]
+            burn_fraction[bad] = 0.0
+
+        touchdown = (nxt[:, 1] <= 0.0) & ~bad
         if np.any(touchdown):
             idx = np.flatnonzero(touchdown)
             nxt[idx], burn_fraction[idx] = self._touchdown_states(states[idx], nxt[idx], controls[idx])
@@ -220,6 +269,7 @@ class LandingTask:
             checks = (("flight_time_limit", overtime), *checks)
         for name, failed in checks:  # the last listed wins when several hold
             end_reason[flying & failed] = END_REASONS.index(name)
+        end_reason[bad] = END_REASONS.index("non_finite_state")
         terminated = end_reason != 0
         success &= touchdown
 
