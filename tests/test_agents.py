@@ -391,7 +391,8 @@ def test_config_rejects_unknown_key_and_out_of_range():
 
 # --- policy files ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("algo,obs_normalization", [("td3", False), ("sd3", False)])
+@pytest.mark.parametrize("algo,obs_normalization", [("td3", False), ("sd3", False),
+                                                    ("td3", True), ("sd3", True)])
 def test_policy_file_roundtrip(tmp_path, algo, obs_normalization):
     """The file acts as the agent; with obs_normalization its networks carry the running
     statistics, so the loaded policy takes raw observations like the agent."""
@@ -475,7 +476,7 @@ def test_old_agent_keys_are_read_with_a_deprecation_note():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sd3"])
 def test_updates_run_on_cuda(algo):
-    agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(32, 32)),
+    agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(32, 32), obs_normalization=True),
                        device="cuda", seed=0)
     batch = _fixed_batch()
     agent.update_obs_stats(batch["obs"])

@@ -248,3 +248,34 @@ def test_warm_start_begins_from_the_policy_file_and_records_it(tmp_path):
     with pytest.raises(FileNotFoundError):
         Trainer(small_config("sd3", 400, init_policy=str(tmp_path / "none.json")), tmp_path / "fourth",
                 progress=False, tensorboard=False)
+
+
+def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path):
+    """The parallel recipe's machinery: many rocket envs, running observation statistics,
+    a fractional update ratio (2 updates per vector step), a crash and a resume: the resumed
+    run equals the uninterrupted one (weights, statistics, curve, policy)."""
+    pytest.importorskip("numba")
+
+    def cfg():
+        return config_from_dict({"agent": {"hidden_sizes": [16, 16], "batch_size": 128,
+                                           "num_noise_samples": 2, "learning_starts": 256,
+                                           "updates_per_step": 2 / 64, "obs_normalization": True,
+                                           "buffer_size": 4096, "tau": 0.1},
+                                 "run": {"total_steps": 64 * 24, "num_envs": 64, "eval_every": 0,
+                                         "eval_episodes": 2, "checkpoint_every": 64 * 10,
+                                         "log_every": 64 * 4, "num_threads": 1, "device": "cpu",
+                                         "seed": 3}}, "sd3")
+
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    Trainer(cfg(), full, progress=False, tensorboard=False).train()
+    assert Trainer(cfg(), cut, progress=False, tensorboard=False).train(_stop_after=64 * 15)["stopped"]
+    Trainer.resume(cut, progress=False, tensorboard=False).train()
+    weights = final_weights(full)
+    assert weights["counters.num_updates"].item() == 2 * (24 - 3)  # from the vector step ending at 256
+    assert weights["obs_rms.count"].item() == pytest.approx(64 * 24, abs=1e-3)  # every vector step
+    assert_same_weights(final_weights(cut), weights)
+    assert curve(cut) == curve(full)
+    policy = load_policy(full)
+    assert "actor1.obs_norm.mean" in load_file(str(full / "policy.safetensors"))  # baked in
+    obs = np.random.default_rng(0).normal(size=(5, policy.obs_dim)).astype(np.float32)
+    np.testing.assert_array_equal(load_policy(cut)(obs), policy(obs))

@@ -21,7 +21,9 @@ import numpy as np
 
 
 def true_next_obs(next_obs: np.ndarray, infos: dict[str, Any], done: np.ndarray) -> np.ndarray:
-    """Replace autoreset first-observations with the real final observation where ``done``."""
+    """Replace autoreset first-observations with the real final observation where ``done``
+    (one vectorised copy; ``final_obs`` may be an [N, obs_dim] array, as the rocket vector env
+    gives it, or gymnasium's object array of per-env observations)."""
     real = np.array(next_obs, copy=True)
     if not np.any(done):
         return real
@@ -29,9 +31,10 @@ def true_next_obs(next_obs: np.ndarray, infos: dict[str, Any], done: np.ndarray)
         raise ValueError(
             "vector env ended an episode without info['final_obs']: build it with "
             "autoreset_mode=AutoresetMode.SAME_STEP")
-    mask = infos.get("_final_obs", done)
-    for i in np.flatnonzero(mask):
-        real[i] = infos["final_obs"][i]
+    mask = np.asarray(infos.get("_final_obs", done), dtype=bool)
+    if mask.any():
+        rows = np.asarray(infos["final_obs"])[mask]
+        real[mask] = np.stack(rows) if rows.dtype == object else rows
     return real
 
 
@@ -57,12 +60,21 @@ class ReplayBuffer:
     def add(self, obs, actions, rewards, next_obs, terminated) -> None:
         """Store a batch of transitions whose ``next_obs`` is already the true next state."""
         n = len(rewards)
-        idx = (self.pos + np.arange(n)) % self.capacity
-        self.obs[idx] = obs
-        self.actions[idx] = actions
-        self.rewards[idx] = rewards
-        self.next_obs[idx] = next_obs
-        self.terminated[idx] = terminated
+        if n > self.capacity:  # only the newest ``capacity`` rows survive the wrap
+            obs, actions, rewards, next_obs, terminated = (
+                np.asarray(x)[n - self.capacity:] for x in (obs, actions, rewards, next_obs, terminated))
+            self.pos = (self.pos + n - self.capacity) % self.capacity
+            n = self.capacity
+        # at most two contiguous slices (before and after the wrap), no index arrays
+        first = min(n, self.capacity - self.pos)
+        for dst, src in ((slice(self.pos, self.pos + first), slice(0, first)),
+                         (slice(0, n - first), slice(first, n))):
+            if dst.stop > dst.start:
+                self.obs[dst] = np.asarray(obs)[src]
+                self.actions[dst] = np.asarray(actions)[src]
+                self.rewards[dst] = np.asarray(rewards)[src]
+                self.next_obs[dst] = np.asarray(next_obs)[src]
+                self.terminated[dst] = np.asarray(terminated)[src]
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
