@@ -35,6 +35,30 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], Any]) -> None:
         raise
 
 
+TEMPORARY_PATTERN = ".*.tmp"  # names atomic_write gives its temporary files
+
+
+def remove_stale_temporaries(directory: str | Path, depth: int = 2) -> list[Path]:
+    """Remove the temporary files (``.NAME.XXXX.tmp``) that :func:`atomic_write` leaves
+    behind when its process is killed, in ``directory`` and its sub-folders down to
+    ``depth``. Call it only where no other process is writing. Returns what was removed."""
+    removed = []
+    folders = [Path(directory)]
+    for _ in range(depth + 1):
+        below = []
+        for folder in folders:
+            if not folder.is_dir():
+                continue
+            for p in folder.iterdir():
+                if p.is_file() and not p.is_symlink() and p.match(TEMPORARY_PATTERN):
+                    p.unlink(missing_ok=True)
+                    removed.append(p)
+                elif p.is_dir() and not p.is_symlink():
+                    below.append(p)
+        folders = below
+    return removed
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     atomic_write(path, lambda fh: fh.write(data))
 
@@ -69,13 +93,25 @@ def progress_rows(metrics_csv: str | Path, limit: int | None = None) -> list[tup
     """``(episode, global_step, return, length, success_rate)`` per finished episode, from a
     run's long-format ``metrics.csv`` (its first ``limit`` bytes when given)."""
     with open(metrics_csv, "rb") as fh:
-        text = fh.read(limit if limit is not None else -1).decode("utf-8", errors="replace")
+        data = fh.read(limit if limit is not None else -1)
+    if limit is not None and len(data) < limit:
+        raise ValueError(f"{metrics_csv} holds {len(data)} bytes, fewer than the {limit} that the "
+                         "checkpoint covers (damaged or truncated outside the run)")
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise ValueError(f"{metrics_csv} holds NUL bytes from byte {nul} on (damaged)")
+    text = data.decode("utf-8", errors="replace")
     rows: list[list] = []
-    for line in text.splitlines()[1:]:
+    for number, line in enumerate(text.splitlines()[1:], start=2):
         parts = line.split(",")
         if len(parts) != 3:
             continue
         step, tag, value = parts
+        if tag in ("charts/episodic_return", "charts/episodic_length", "charts/success_rate"):
+            try:
+                int(step), float(value)
+            except ValueError:
+                raise ValueError(f"{metrics_csv} line {number} is damaged: {line[:80]!r}") from None
         if tag == "charts/episodic_return":
             rows.append([len(rows) + 1, int(step), float(value), math.nan, math.nan])
         elif tag == "charts/episodic_length" and rows:

@@ -107,6 +107,7 @@ class PPOTrainer:
         self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.last_eval: dict[str, float] = {}
+        self.last_eval_step: int | None = None  # env step of the newest logged evaluation
         self.first_success_mark: dict[str, float] | None = None
         self.wall_clock_before = 0.0
         self._process_start = time.perf_counter()
@@ -141,6 +142,7 @@ class PPOTrainer:
             self.recent_success.extend(float(x) for x in s["recent_success"])
             self.recent_return.extend(float(x) for x in s["recent_return"])
             self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
+            self.last_eval_step = s.get("last_eval_step")
             self.first_success_mark = s.get("first_success_mark")
             self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
             self.rng.bit_generator.state = s["rng"]["numpy"]
@@ -175,6 +177,7 @@ class PPOTrainer:
             "recent_success": list(self.recent_success),
             "recent_return": list(self.recent_return),
             "last_eval": self.last_eval,
+            "last_eval_step": self.last_eval_step,
             "first_success_mark": self.first_success_mark,
             "csv_offset": self.log.offset(),
             "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
@@ -200,8 +203,11 @@ class PPOTrainer:
         return obs
 
     def _run_eval(self) -> None:
+        if self.last_eval_step == self.global_step:
+            return  # logged before the checkpoint this run resumed from: one row per evaluation
         self.last_eval = evaluate(_DeterministicActor(self.agent), self.eval_envs, self.scaler,
                                   self.cfg.run.eval_seed)
+        self.last_eval_step = self.global_step
         for tag, value in self.last_eval.items():
             self.log.log(self.global_step, tag, value)
         rate = self.last_eval.get("eval/success_rate")

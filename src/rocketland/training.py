@@ -36,7 +36,9 @@ import json
 import math
 import os
 import random
+import re
 import shutil
+import sys
 import time
 import zipfile
 from dataclasses import dataclass
@@ -51,7 +53,7 @@ from rocketland.agents.buffer import ReplayBuffer
 from rocketland.agents.config import TrainConfig, config_from_dict
 from rocketland.agents.core import OffPolicyAgent, make_agent
 from rocketland.agents.policy import atomic_save_safetensors, load_policy, load_safetensors, save_policy
-from rocketland.io import atomic_write, atomic_write_bytes, progress_rows
+from rocketland.io import atomic_write, atomic_write_bytes, progress_rows, remove_stale_temporaries
 
 CHECKPOINT_FORMAT = "rocketland-checkpoint/1"
 SUCCESS_WINDOW = 100  # episodes in the rolling success rate
@@ -186,16 +188,32 @@ def evaluate(agent: OffPolicyAgent, env: gym.vector.VectorEnv, scaler: ActionSca
 
 class MetricsLog:
     """CSV (global_step,tag,value) plus TensorBoard with the same tags. ``offset`` is the CSV
-    size at a checkpoint: resuming truncates rows logged after it, and TensorBoard's
-    ``purge_step`` drops its events after it, so a resumed curve has no duplicates."""
+    size at a checkpoint, flushed and fsynced with it: resuming truncates rows logged after
+    it, and TensorBoard's ``purge_step`` drops its events after it, so a resumed curve has no
+    duplicates. A CSV shorter than the offset (damaged outside the run) is never padded: it is
+    cut back to its last complete row, with a warning. Opening the log removes the temporary
+    files that a killed process left in the run directory."""
 
     def __init__(self, run_dir: Path, resume_offset: int | None, resume_step: int,
                  tensorboard: bool = True):
         self.csv_path = run_dir / "metrics.csv"
+        remove_stale_temporaries(run_dir)
         if resume_offset is None:
             self.fh = self.csv_path.open("w", encoding="utf-8", newline="")
             self.fh.write("global_step,tag,value\n")
         else:
+            if not self.csv_path.is_file():
+                raise ValueError(f"{self.csv_path} is missing; the checkpoint's log rows are gone "
+                                 "(restore the file or start a new run)")
+            with self.csv_path.open("rb") as fh:
+                head = fh.read(resume_offset)
+            if len(head) < resume_offset or b"\x00" in head:
+                cut = head.split(b"\x00", 1)[0]
+                cut = cut[:cut.rfind(b"\n") + 1]
+                print(f"warning: {self.csv_path} holds {len(cut)} intact bytes of the "
+                      f"{resume_offset} that the checkpoint covers (damaged outside the run); "
+                      "the missing rows are not restored", file=sys.stderr)
+                resume_offset = len(cut)
             self.fh = self.csv_path.open("r+", encoding="utf-8", newline="")
             self.fh.truncate(resume_offset)
             self.fh.seek(resume_offset)
@@ -212,7 +230,9 @@ class MetricsLog:
             self.writer.add_scalar(tag, value, step)
 
     def offset(self) -> int:
+        """The CSV size, after flushing and fsyncing it (called at every checkpoint)."""
         self.fh.flush()
+        os.fsync(self.fh.fileno())
         return self.fh.tell()
 
     def close(self) -> None:
@@ -254,6 +274,18 @@ def _read_json(path: Path) -> dict[str, Any]:
         raise ValueError(f"{path} is not valid JSON (truncated or corrupted?): {exc}") from exc
 
 
+CHECKPOINT_FILES = {"agent.safetensors", "replay.npz", "state.json"}
+
+
+def checkpoint_directory(ckpt_root: Path, name: Any) -> Path:
+    """``ckpt_root / name`` for the ``directory`` of a ``latest.json``: a ``step_<N>`` folder
+    directly inside ``checkpoints/``; any other name (``..``, an absolute path) is refused."""
+    if not isinstance(name, str) or not re.fullmatch(r"step_\d{1,20}", name):
+        raise ValueError(f"{ckpt_root / 'latest.json'}: directory must be a step_<N> folder "
+                         f"inside {ckpt_root}, got {name!r}")
+    return ckpt_root / name
+
+
 @dataclass
 class Checkpoint:
     state: dict[str, Any]
@@ -268,8 +300,10 @@ def load_checkpoint(run_dir: str | Path) -> Checkpoint:
     try:
         if pointer.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"format {pointer.get('format')!r}, expected {CHECKPOINT_FORMAT!r}")
-        ckpt_dir = ckpt_root / pointer["directory"]
+        ckpt_dir = checkpoint_directory(ckpt_root, pointer["directory"])
         files = pointer["files"]
+        if not isinstance(files, dict) or not set(files) <= CHECKPOINT_FILES:
+            raise ValueError(f"files must map {sorted(CHECKPOINT_FILES)} to digests, got {files!r}")
     except (KeyError, TypeError, AttributeError) as exc:
         raise ValueError(f"{ckpt_root / 'latest.json'} is not a valid checkpoint pointer: "
                          f"{exc}") from exc
@@ -361,14 +395,22 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
             record["first_eval_at_95"] = state["first_success_mark"]
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
+    # everything is read and checked before anything is written; the .json goes last
+    if cfg.agent.algo == "ppo":  # hundreds of thousands of episodes: a condensed curve instead
+        from rocketland.plots import LEARNING_CURVE_HEADER, learning_curve_rows
+
+        curve = learning_curve_rows(run_dir / "metrics.csv", max_bytes=int(state["csv_offset"]))
+        lines = [LEARNING_CURVE_HEADER] + [f"{k},{s},{e},{v!r}" for k, s, e, v in curve]
+        log_name = f"{out.stem}_curve.csv"
+    else:
+        progress = progress_rows(run_dir / "metrics.csv", int(state["csv_offset"]))
+        lines = ["episode,global_step,episodic_return,episodic_length,success_rate"]
+        lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in progress]
+        log_name = f"{out.stem}_progress.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
+    atomic_write_bytes(out.parent / log_name, ("\n".join(lines) + "\n").encode())
+    return save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
                        action_low=low, action_high=high, training=record, stem=out.stem)
-    progress = progress_rows(run_dir / "metrics.csv", int(state["csv_offset"]))
-    lines = ["episode,global_step,episodic_return,episodic_length,success_rate"]
-    lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in progress]
-    atomic_write_bytes(out.parent / f"{out.stem}_progress.csv", ("\n".join(lines) + "\n").encode())
-    return path
 
 
 # ---------------------------------------------------------------------------------------
@@ -428,6 +470,7 @@ class Trainer:
         self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.last_eval: dict[str, float] = {}
+        self.last_eval_step: int | None = None  # env step of the newest logged evaluation
         self.wall_clock_before = 0.0  # s of training in earlier processes (resumed runs)
         self._process_start = time.perf_counter()
         csv_offset = None
@@ -463,6 +506,7 @@ class Trainer:
             self.recent_success.extend(float(x) for x in s["recent_success"])
             self.recent_return.extend(float(x) for x in s["recent_return"])
             self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
+            self.last_eval_step = s.get("last_eval_step")
             self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
             self.init_policy_record = s.get("init_policy")
             self.imitation_record = s.get("imitation")
@@ -502,6 +546,7 @@ class Trainer:
             "recent_success": list(self.recent_success),
             "recent_return": list(self.recent_return),
             "last_eval": self.last_eval,
+            "last_eval_step": self.last_eval_step,
             "csv_offset": self.log.offset(),
             "init_policy": self.init_policy_record,
             "imitation": self.imitation_record,
@@ -535,7 +580,10 @@ class Trainer:
         return obs
 
     def _run_eval(self) -> None:
+        if self.last_eval_step == self.global_step:
+            return  # logged before the checkpoint this run resumed from: one row per evaluation
         self.last_eval = evaluate(self.agent, self.eval_envs, self.scaler, self.cfg.run.eval_seed)
+        self.last_eval_step = self.global_step
         for tag, value in self.last_eval.items():
             self.log.log(self.global_step, tag, value)
 
@@ -664,9 +712,35 @@ class Trainer:
         return post
 
 
-def make_trainer(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any):
+RUN_OUTPUTS = ("policy.json", "policy.safetensors", "metrics.csv", "config.json", "checkpoints", "tb")
+
+
+def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
+    """A fresh run's directory: new, or holding none of a run's outputs (:data:`RUN_OUTPUTS`).
+    With ``force`` the outputs of an earlier run that has no checkpoint are removed first (a
+    run with a checkpoint is only ever continued, with ``--resume``)."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"--run-dir {run_dir} exists and is not a directory")
+    if (run_dir / "checkpoints" / "latest.json").exists():
+        raise ValueError(f"{run_dir} already holds a run; pass --resume to continue it or "
+                         "choose another --run-dir")
+    present = [name for name in RUN_OUTPUTS if (run_dir / name).exists()]
+    if present and not force:
+        raise ValueError(f"--run-dir {run_dir} already holds {', '.join(present)} of another run; "
+                         "choose another --run-dir, or pass --force to replace them")
+    for name in present:
+        target = run_dir / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        else:
+            target.unlink()
+
+
+def make_trainer(cfg: TrainConfig, run_dir: str | Path, *, force: bool = False, **kwargs: Any):
     """The trainer of ``cfg.agent.algo``: :class:`Trainer` (DDPG/TD3/SD3) or
-    :class:`rocketland.ppo_training.PPOTrainer`."""
+    :class:`rocketland.ppo_training.PPOTrainer`, after :func:`check_new_run_dir`."""
+    check_new_run_dir(run_dir, force)
     if cfg.agent.algo == "ppo":
         from rocketland.ppo_training import PPOTrainer
 
@@ -675,19 +749,49 @@ def make_trainer(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any):
 
 
 def resume_trainer(run_dir: str | Path, **kwargs: Any):
-    """Resume ``run_dir`` with the trainer of the algorithm its checkpoint names."""
-    state = _read_json(Path(run_dir) / "checkpoints" / "latest.json")
+    """Resume ``run_dir`` with the trainer of the algorithm its checkpoint names.
+
+    Refused: a ``--total-steps`` below the checkpoint's step, and a checkpoint whose
+    configuration is not the run directory's own ``config.json`` (e.g. a ``checkpoints/``
+    folder copied from another run)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "checkpoints" / "latest.json").exists():
+        raise FileNotFoundError(f"{run_dir} holds no checkpoint ({run_dir / 'checkpoints' / 'latest.json'} "
+                                "does not exist); start a new run without --resume")
+    state = _read_json(run_dir / "checkpoints" / "latest.json")
     algo = None
     try:
-        directory = Path(run_dir) / "checkpoints" / state["directory"]
-        algo = _read_json(directory / "state.json")["config"]["agent"]["algo"]
-    except (KeyError, TypeError):
+        directory = checkpoint_directory(run_dir / "checkpoints", state["directory"])
+        saved = _read_json(directory / "state.json")
+        algo = saved["config"]["agent"]["algo"]
+        _check_resume(run_dir, saved, kwargs.get("total_steps"))
+    except (KeyError, TypeError, AttributeError):
         pass  # Trainer.resume reports the damage
     if algo == "ppo":
         from rocketland.ppo_training import PPOTrainer
 
         return PPOTrainer.resume(run_dir, **kwargs)
     return Trainer.resume(run_dir, **kwargs)
+
+
+def _check_resume(run_dir: Path, state: dict[str, Any], total_steps: int | None) -> None:
+    step = int(state["global_step"])
+    if total_steps is not None and total_steps < step:
+        raise ValueError(f"--total-steps {total_steps} is below the checkpoint's {step} env steps "
+                         f"in {run_dir}; give at least {step}")
+    config_path = run_dir / "config.json"
+    if config_path.exists():
+        own = _read_json(config_path)
+        theirs = dict(state["config"])
+        if isinstance(own, dict):
+            own_run = {k: v for k, v in (own.get("run") or {}).items() if k != "total_steps"}
+            their_run = {k: v for k, v in (theirs.get("run") or {}).items() if k != "total_steps"}
+            same = ({k: v for k, v in own.items() if k != "run"} == {k: v for k, v in theirs.items() if k != "run"}
+                    and own_run == their_run)
+            if not same:
+                raise ValueError(f"the checkpoint in {run_dir / 'checkpoints'} was written by another "
+                                 f"configuration than {config_path} (a checkpoints/ folder of another "
+                                 "run?); refusing to continue it here")
 
 
 def train(cfg: TrainConfig, run_dir: str | Path, **kwargs: Any) -> dict[str, Any]:

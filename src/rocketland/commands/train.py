@@ -51,6 +51,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--init-policy", metavar="FILE.json",
                    help="warm start: the networks of this policy file (e.g. a shipped one) "
                    "instead of a random init; buffer and optimiser start empty (run.init_policy)")
+    p.add_argument("--force", action="store_true",
+                   help="start a new run in a DIR that holds outputs of an earlier run without a "
+                   "checkpoint (policy.json, metrics.csv, ...), removing them first")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     p.set_defaults(func=run)
     return p
@@ -66,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
                                             ("--num-envs", args.num_envs),
                                             ("--device", args.device),
                                             ("--init-policy", args.init_policy)) if value is not None]
+        if args.force:
+            ignored.append("--force")
         if ignored:
             raise ValueError(f"--resume continues the saved configuration; drop {', '.join(ignored)}")
         trainer = resume_trainer(args.run_dir, total_steps=args.total_steps, progress=progress)
@@ -77,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.run = dataclasses.replace(cfg.run, **{k: v for k, v in overrides.items()
                                                    if v is not None})
         validate(cfg.run)
-        trainer = make_trainer(cfg, args.run_dir, progress=progress)
+        trainer = make_trainer(cfg, args.run_dir, progress=progress, force=args.force)
     cfg = trainer.cfg
     agent = trainer.agent
     arithmetic = "" if not hasattr(agent, "dtype") else (
