@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/rocketland evaluate --out results
+	$(BIN)/rocketland evaluate --out results --force
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -10,9 +10,11 @@ A controller is anything with ``reset(info)`` and ``act(obs, info) -> action``; 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from importlib import resources
@@ -30,6 +32,7 @@ REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle",  # t
 SHIPPED_POLICIES = ("sd3", "td3", "ddpg")
 CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"
+MAX_EPISODES = 10_000  # cases per evaluation (100 take minutes; the trajectories stay in memory)
 SCORING_KEYS = ("reward", "failure", "success", "initial", "max_episode_steps", "config")
 
 # Paper Tables 4 and 5 (Li et al. 2023). The text lost the signs of Table 4, so the means are
@@ -67,6 +70,8 @@ class PolicyController:
     policy: Any
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     source: str = ""
+    policy_env: bool = False  # flown in its own file's env (--policy-env), not the evaluation's
+    env_differences: list[str] = field(default_factory=list)
 
     def reset(self, info: dict[str, Any]) -> None:
         pass
@@ -187,8 +192,50 @@ def shipped_policy_path(name: str) -> Path:
     return Path(str(resources.files("rocketland") / "policies" / f"{name}.json"))
 
 
-def load_policy_controller(path: str | Path, name: str | None = None) -> PolicyController:
-    """Load a policy file; a missing or corrupt file raises a clear error (no code runs)."""
+# What a policy file's env_kwargs may hold, for an evaluation on Table-2 cases:
+# the observation mode is part of the policy (what it sees) and is taken from the file;
+# these are training choices and are ignored (the evaluation scores with the env's default
+# reward, Table-2 starts, default failure limits and time limit);
+TRAINING_ONLY_KEYS = ("reward", "initial", "failure", "max_episode_steps")
+# everything else (dt, substeps, vehicle, forces, aero, site, success and the shortcuts drag,
+# earth_rotation, gravity, gimbal_max_deg, dry_mass) is the judge's: a file that differs from
+# the evaluation env there is refused, unless --policy-env (policy_env=True) flies it in its own.
+JUDGE_FIELDS = ("dt", "substeps", "vehicle", "forces", "aero", "site", "success")
+POLICY_ENV_MARK = "+policy-env"  # suffix of a controller flown in its own file's env
+
+
+def policy_env_differences(env_kwargs: dict[str, Any]) -> list[str]:
+    """Where ``env_kwargs`` (a policy file's) differ from the evaluation env in physics, time
+    step or success criteria: ``"field = file value (evaluation: value)"`` each."""
+    judged = {k: v for k, v in env_kwargs.items() if k not in (*TRAINING_ONLY_KEYS, "observation")}
+    try:
+        config = LandingConfig.from_kwargs(**judged)
+    except ValueError as exc:
+        raise ValueError(f"env_kwargs: {exc}") from exc
+    reference = LandingConfig()
+    out = []
+    for name in JUDGE_FIELDS:
+        mine, theirs = getattr(config, name), getattr(reference, name)
+        if dataclasses.is_dataclass(mine):
+            for f in dataclasses.fields(mine):
+                a, b = getattr(mine, f.name), getattr(theirs, f.name)
+                if a != b:
+                    out.append(f"{name}.{f.name} = {a!r} (evaluation: {b!r})")
+        elif mine != theirs:
+            out.append(f"{name} = {mine!r} (evaluation: {theirs!r})")
+    return out
+
+
+def load_policy_controller(path: str | Path, name: str | None = None,
+                           policy_env: bool = False) -> PolicyController:
+    """Load a policy file; a missing or corrupt file raises a clear error (no code runs).
+
+    The controller flies the evaluation env with the file's observation mode. A file whose
+    ``env_kwargs`` change the physics, the time step or the success criteria is refused,
+    with the differences listed, unless ``policy_env`` (``--policy-env``): then it flies the
+    file's own env (its reward, start ranges, failure limits and time limit still the
+    evaluation's) and the result says so. Training-only entries (reward, initial-state
+    curriculum, failure limits, time limit) are ignored."""
     from rocketland.agents import load_policy
 
     path = Path(path)
@@ -204,13 +251,31 @@ def load_policy_controller(path: str | Path, name: str | None = None) -> PolicyC
     if not isinstance(description, dict):
         raise ValueError(f"policy file {path} must hold a JSON object")
     policy = load_policy(path)
-    # the policy's interface (observation, time step, vehicle and physics) is kept; how the task
-    # is scored (reward, failure limits, start ranges, time limit) is the evaluation's, the same
-    # for every controller
-    env_kwargs = {k: v for k, v in (description.get("env_kwargs") or {}).items()
-                  if k not in SCORING_KEYS}
-    label = name or description.get("algo") or path.stem
-    return PolicyController(name=str(label), policy=policy, env_kwargs=dict(env_kwargs), source=str(path))
+    description = policy.meta
+    if description.get("env_id", ENV_ID) != ENV_ID:
+        raise ValueError(f"policy file {path} was trained on {description.get('env_id')!r}; "
+                         f"the evaluation flies {ENV_ID}")
+    file_kwargs = dict(description.get("env_kwargs") or {})
+    differences = policy_env_differences(file_kwargs)
+    if differences and not policy_env:
+        raise ValueError(f"policy file {path}: its env_kwargs differ from the evaluation env: "
+                         f"{'; '.join(differences)}. The evaluation scores every controller on "
+                         "the same rocket; pass --policy-env to fly it in its own env instead "
+                         "(the results then say so)")
+    env_kwargs = {k: v for k, v in file_kwargs.items()
+                  if k == "observation" or (policy_env and k not in TRAINING_ONLY_KEYS)}
+    task = LandingTask(LandingConfig.from_kwargs(**env_kwargs))
+    if task.obs_dim != policy.obs_dim:
+        raise ValueError(f"policy file {path}: obs_dim {policy.obs_dim} does not match the "
+                         f"{task.config.observation!r} observation ({task.obs_dim} numbers)")
+    if policy.act_dim != 3:
+        raise ValueError(f"policy file {path}: act_dim {policy.act_dim}, the rocket takes 3")
+    label = str(name or description.get("algo") or path.stem)
+    own_env = bool(policy_env and differences)
+    if own_env:
+        label += POLICY_ENV_MARK  # in every table, file and figure legend
+    return PolicyController(name=label, policy=policy, env_kwargs=env_kwargs, source=str(path),
+                            policy_env=own_env, env_differences=differences)
 
 
 def make_controller(name: str) -> Controller:
@@ -223,7 +288,11 @@ def make_controller(name: str) -> Controller:
             raise FileNotFoundError(
                 f"no shipped {name} policy in this installation ({path}); train one with "
                 f"`rocketland train --algo {name}` and pass --policy")
-        return load_policy_controller(path, name=name)
+        controller = load_policy_controller(path, name=name)
+        if controller.policy.algo != name:
+            raise ValueError(f"the shipped {name} policy file {path} holds a "
+                             f"{controller.policy.algo} policy; reinstall the package's policies")
+        return controller
     raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)} (or --policy PATH)")
 
 
@@ -235,8 +304,10 @@ def available_shipped_controllers() -> list[str]:
 # --------------------------------------------------------------------------------------------
 def evaluation_cases(n: int, seed: int = 0) -> list[dict[str, list[float] | float]]:
     """``n`` start states drawn from paper Table 2 with one generator seeded by ``seed``."""
-    if not isinstance(n, int) or n < 1:
-        raise ValueError(f"episodes must be an integer >= 1, got {n!r}")
+    if not isinstance(n, int) or not 1 <= n <= MAX_EPISODES:
+        raise ValueError(f"episodes must be an integer in [1, {MAX_EPISODES}], got {n!r}")
+    if not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     task = LandingTask(LandingConfig())
     rng = np.random.default_rng(seed)
     cases = []
@@ -584,6 +655,9 @@ def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: in
         out[controller.name] = {"source": getattr(controller, "source", ""),
                                 "env_kwargs": controller.env_kwargs,
                                 "summary": summarize(records), "episodes": records}
+        if getattr(controller, "policy_env", False):
+            out[controller.name]["policy_env"] = True
+            out[controller.name]["env_differences"] = list(controller.env_differences)
         trajectories[controller.name] = trajs
     return EvaluationResult(cases, optimal, out, trajectories, seed)
 
@@ -626,6 +700,11 @@ def format_table(result: EvaluationResult) -> str:
         theirs = "/".join(f"{paper['reward_terms'][k]:.3f}" for k in ("fuel", "position", "velocity", "angle")) \
             if paper else "-"
         lines.append(f"  {name:<8} ours {ours}   paper {theirs}")
+    own = {name: e for name, e in result.controllers.items() if e.get("policy_env")}
+    for name, entry in own.items():
+        lines.append("")
+        lines.append(f"NOTE: {name} flew its policy file's own env (--policy-env), not the evaluation "
+                     f"env: {'; '.join(entry.get('env_differences', []))}")
     lines.append("")
     lines.append("End reasons: " + "; ".join(
         f"{name}: " + ", ".join(f"{k} {v}" for k, v in sorted(e["summary"]["end_reasons"].items()))
@@ -677,3 +756,98 @@ def write_results(result: EvaluationResult, out_dir: str | Path) -> dict[str, Pa
     np.savez_compressed(buffer_b, **arrays)
     atomic_write_bytes(paths["npz"], buffer_b.getvalue())
     return paths
+
+
+# -- the results folder as one set ------------------------------------------------------------
+RESULT_FILES = ("results.json", "results.csv", "trajectories.npz")
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def _is_result_entry(path: Path) -> bool:
+    return path.is_file() and (path.name in RESULT_FILES or path.suffix in FIGURE_SUFFIXES)
+
+
+def check_results_dir(out_dir: str | Path, force: bool = False) -> Path:
+    """Check an output folder before any case is flown; returns it as an absolute path.
+
+    It must be new, empty, or (with ``force``) an earlier evaluation's results folder (its
+    results files and figures only; it is then replaced as a whole, so no old figure stays
+    beside new results). Its parent folder must be writable. Anything else raises
+    ``ValueError`` naming the problem."""
+    out = Path(os.path.abspath(out_dir))
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out_dir} exists and is not a directory")
+    if out.is_dir():
+        entries = sorted(out.iterdir())
+        if entries:
+            foreign = [p.name for p in entries if not _is_result_entry(p)]
+            if foreign or not (out / "results.json").is_file():
+                shown = ", ".join(foreign[:5] or [p.name for p in entries[:5]])
+                raise ValueError(f"--out {out_dir} holds files that are not an evaluation's results "
+                                 f"({shown}); choose a new or empty folder")
+            if not force:
+                raise ValueError(f"--out {out_dir} holds earlier results; pass --force to replace "
+                                 "them (the whole folder, its figures included)")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+        os.rmdir(probe)
+    except OSError as exc:
+        raise ValueError(f"--out {out_dir}: cannot write in {out.parent}: {exc}") from exc
+    return out
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux renameat2 RENAME_EXCHANGE); False where the
+    system offers no such call."""
+    import ctypes
+
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def write_result_set(result: EvaluationResult, out_dir: str | Path, figures: Any = None,
+                     force: bool = False) -> dict[str, Any]:
+    """:func:`write_results` (and ``figures(folder) -> [paths]`` when given) into a temporary
+    folder beside ``out_dir``, then moved into place in one step: a reader, or a kill at any
+    moment, sees the old set or the new one, never a mix. An existing ``out_dir`` (allowed by
+    :func:`check_results_dir`) is replaced whole. Returns the paths in their final place."""
+    import shutil
+
+    out = check_results_dir(out_dir, force)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+    try:
+        paths: dict[str, Any] = dict(write_results(result, tmp))
+        paths["figures"] = list(figures(tmp)) if figures is not None else []
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if out.exists():
+            if _exchange(tmp, out):
+                shutil.rmtree(tmp)  # now the old set
+            else:
+                old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".old.tmp"))
+                os.rmdir(old)
+                os.rename(out, old)
+                os.rename(tmp, out)
+                shutil.rmtree(old)
+        else:
+            os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    for stale in out.parent.glob(f".{out.name}.*.tmp"):  # left by a killed earlier evaluation
+        shutil.rmtree(stale, ignore_errors=True)
+
+    def moved(p: Any) -> Any:
+        if isinstance(p, list):
+            return [moved(x) for x in p]
+        return out / Path(p).relative_to(tmp)
+
+    return {k: moved(v) for k, v in paths.items()}

@@ -8,6 +8,8 @@ without the training code's state. Loading never unpickles anything.
 from __future__ import annotations
 
 import json
+import math
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
-from rocketland.agents.config import SD3_ACTION_SELECTIONS
+from rocketland.agents.config import ALGOS, SD3_ACTION_SELECTIONS
 from rocketland.agents.core import OffPolicyAgent, sd3_select_action
 from rocketland.agents.networks import Actor, Critic
 from rocketland.agents.ppo import PPOActor
@@ -142,12 +144,59 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         path = path.with_suffix(".json")
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist")
+    if not path.is_file():
+        raise ValueError(f"{path}: not a regular file")
     try:
-        meta = json.loads(path.read_text())
+        meta = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(meta, dict):
+            raise ValueError(f"must hold a JSON object, got {type(meta).__name__}")
         if meta.get("format") != POLICY_FORMAT:
             raise ValueError(f"format is {meta.get('format')!r}, expected {POLICY_FORMAT!r}")
-        tensors = load_safetensors(path.parent / meta["weights"])
+        _check_interface(meta)
+        tensors = load_safetensors(weights_path(path, meta.get("weights")))
         return LoadedPolicy(meta, tensors)
-    except (json.JSONDecodeError, KeyError, TypeError, RuntimeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, RuntimeError,
+            ValueError) as exc:
         raise ValueError(f"{path}: not a valid rocketland policy: {exc}") from exc
+
+
+def weights_path(policy_json: Path, weights: Any) -> Path:
+    """The weights file a policy file names: a relative path that resolves (symbolic links
+    followed) inside the policy file's own folder, to a regular file. Anything else (an
+    absolute path, ``..``, a link out of the folder, a FIFO or device) is refused before it
+    is opened."""
+    if not isinstance(weights, str) or not weights:
+        raise ValueError(f"'weights' must name a file beside the policy file, got {weights!r}")
+    folder = policy_json.parent.resolve()
+    target = (folder / weights).resolve()
+    if Path(weights).is_absolute() or not target.is_relative_to(folder):
+        raise ValueError(f"'weights' = {weights!r} resolves to {target}, outside the policy's "
+                         f"folder {folder}; it must be a file in that folder")
+    if not target.exists():
+        raise FileNotFoundError(f"weights file {target} does not exist")
+    if not stat.S_ISREG(target.stat().st_mode):
+        raise ValueError(f"weights file {target} is not a regular file")
+    return target
+
+
+def _check_interface(meta: dict[str, Any]) -> None:
+    """Algorithm, dimensions and action bounds: a known algorithm, integers, and finite
+    bounds of the right length."""
+    if meta.get("algo") not in ALGOS:
+        raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {meta.get('algo')!r}")
+    for key in ("obs_dim", "act_dim"):
+        value = meta.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 100_000:
+            raise ValueError(f"{key} must be an integer in [1, 100000], got {value!r}")
+    for key in ("action_low", "action_high"):
+        bounds = meta.get(key)
+        if (not isinstance(bounds, list) or len(bounds) != meta["act_dim"]
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                           for v in bounds)):
+            raise ValueError(f"{key} must be {meta['act_dim']} finite numbers, got {bounds!r}")
+    if not all(lo < hi for lo, hi in zip(meta["action_low"], meta["action_high"], strict=True)):
+        raise ValueError(f"action_low must be below action_high, got {meta['action_low']} "
+                         f"and {meta['action_high']}")
+    if not isinstance(meta.get("env_kwargs", {}), dict):
+        raise ValueError(f"env_kwargs must be a JSON object, got {meta.get('env_kwargs')!r}")
 

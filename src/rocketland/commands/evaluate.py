@@ -18,9 +18,17 @@ def add_parser(subparsers) -> None:
                         "Default: every shipped controller")
     p.add_argument("--policy", action="append", metavar="PATH", default=[],
                    help="a policy.json (or its run directory) written by `rocketland train`; repeatable")
-    p.add_argument("--episodes", type=int, default=100, help="number of cases (default 100, as the paper)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the case generator (default 0)")
-    p.add_argument("--out", type=Path, default=Path("results"), help="output directory (default ./results)")
+    p.add_argument("--episodes", type=int, default=100,
+                   help="number of cases, 1 to 10000 (default 100, as the paper)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the case generator, >= 0 (default 0)")
+    p.add_argument("--out", type=Path, default=Path("results"),
+                   help="output directory (default ./results): new, empty, or with --force an earlier "
+                        "results folder, which is then replaced whole")
+    p.add_argument("--force", action="store_true", help="replace an earlier results folder at --out")
+    p.add_argument("--policy-env", action="store_true",
+                   help="fly a --policy file whose env_kwargs change the physics, time step or success "
+                        "criteria in its own env instead of refusing it; its name then carries "
+                        "'+policy-env' in every table and file")
     p.add_argument("--training-runs", type=Path, nargs="*", default=None, metavar="RUN_DIR",
                    help="training run directories whose metrics.csv feed Fig. 3")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -37,27 +45,41 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from rocketland import evaluation, plots
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    # every check before any case is flown
+    if not 1 <= args.episodes <= evaluation.MAX_EPISODES:
+        raise ValueError(f"--episodes must be in [1, {evaluation.MAX_EPISODES}], got {args.episodes}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.policy_env and not args.policy:
+        raise ValueError("--policy-env applies to --policy files")
     controllers: list = []
     names = args.controller or ([] if args.policy else evaluation.available_shipped_controllers())
     for name in names:
         controllers.append(evaluation.make_controller(name))
     for i, path in enumerate(args.policy):
-        c = evaluation.load_policy_controller(path)
+        c = evaluation.load_policy_controller(path, policy_env=args.policy_env)
         if any(c.name == other.name for other in controllers):
             c.name = f"{c.name}_{i + 1}"
         controllers.append(c)
+    evaluation.check_results_dir(args.out, args.force)
+    logs = None
+    if not args.no_figures:
+        logs = _training_logs(args.training_runs) if args.training_runs else _shipped_training_logs()
     start = time.perf_counter()
     cases = evaluation.evaluation_cases(args.episodes, args.seed)
     result = evaluation.evaluate(controllers, cases, seed=args.seed, progress=not args.quiet,
                                  batched=not args.sequential, workers=args.workers)
-    paths = evaluation.write_results(result, args.out)
+    figures = None
+    if logs is not None:
+        def figures(folder):
+            return plots.write_figures(result, folder, logs, case=evaluation.FIGURE_CASE,
+                                       learning_curves=None if args.training_runs else _shipped_learning_curves())
+    paths = evaluation.write_result_set(result, args.out, figures, force=args.force)
     print(evaluation.format_table(result))
-    if not args.no_figures:
-        logs = _training_logs(args.training_runs) if args.training_runs else _shipped_training_logs()
-        figures = plots.write_figures(result, args.out, logs, case=evaluation.FIGURE_CASE)
-        print(f"figures: {', '.join(str(p) for p in figures)}")
+    if paths["figures"]:
+        print(f"figures: {', '.join(str(p) for p in paths['figures'])}")
     print(f"results: {paths['json']}, {paths['csv']} ({time.perf_counter() - start:.0f} s)")
     return 0
 
@@ -80,6 +102,17 @@ def _training_logs(run_dirs) -> dict[str, list[Path]]:
                 pass
         logs.setdefault(algo, []).append(csv_path)
     return logs
+
+
+def _shipped_learning_curves() -> dict[str, list[Path]]:
+    """``NAME_curve.csv`` files of the shipped policies that learned alone, by algorithm."""
+    from importlib import resources
+
+    root = Path(str(resources.files("rocketland") / "policies"))
+    curves: dict[str, list[Path]] = {}
+    for f in sorted(root.glob("*_curve.csv")) if root.exists() else []:
+        curves.setdefault(f.name.split("_")[0], []).append(f)
+    return curves
 
 
 def _shipped_training_logs() -> dict[str, list[Path]]:
