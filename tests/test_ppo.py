@@ -119,3 +119,21 @@ def test_ppo_refuses_a_teacher_and_a_warm_start(tmp_path):
     cfg = ppo_config(init_policy="src/rocketland/policies/sd3.json")
     with pytest.raises(ValueError, match="init_policy"):
         PPOTrainer(cfg, tmp_path / "x", progress=False, tensorboard=False)
+
+
+def test_export_of_a_ppo_run_writes_a_condensed_learning_curve(tmp_path):
+    from rocketland.plots import plot_learning_alone, read_learning_curve
+    from rocketland.training import export_policy
+
+    run = tmp_path / "r"
+    PPOTrainer(ppo_config(total_steps=1536, eval_every=512), run, progress=False, tensorboard=False).train()
+    out = export_policy(run, tmp_path / "out" / "ppo.json")
+    curve_file = tmp_path / "out" / "ppo_curve.csv"
+    assert out.exists() and curve_file.exists()
+    assert not (tmp_path / "out" / "ppo_progress.csv").exists()
+    curve = read_learning_curve(curve_file)
+    assert curve["eval_c1"][:, 0].tolist() == [512, 1024, 1536]  # every evaluation, by env step
+    episodes = sum(1 for line in (run / "metrics.csv").read_text().splitlines()
+                   if ",charts/episodic_return," in line)
+    assert curve["return"][-1, 1] == episodes
+    assert plot_learning_alone({"ppo": [curve_file, curve_file]}, tmp_path / "fig.png").exists()

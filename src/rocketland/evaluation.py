@@ -29,7 +29,7 @@ from rocketland.envs import ENV_ID, LandingConfig, LandingTask
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
 REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle",  # the paper's
                 "shaping", "tracking", "terminal", "attitude")  # optional, off by default
-SHIPPED_POLICIES = ("sd3", "td3", "ddpg")
+SHIPPED_POLICIES = ("sd3", "td3", "ddpg", "ppo")
 CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"
 MAX_EPISODES = 10_000  # cases per evaluation (100 take minutes; the trajectories stay in memory)

@@ -267,7 +267,7 @@ def plot_training_curves(logs: dict[str, list[Path]], path: Path, x_key: str = "
 
 
 def write_figures(result, out_dir: Path, training_logs: dict[str, list[Path]] | None = None,
-                  case: int = 25) -> list[Path]:
+                  case: int = 25, learning_curves: dict[str, list[Path]] | None = None) -> list[Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     case = min(case, len(result.cases) - 1)
@@ -282,4 +282,106 @@ def write_figures(result, out_dir: Path, training_logs: dict[str, list[Path]] | 
         p = plot_training_curves(training_logs, out_dir / "fig3_training_curves.png")
         if p:
             paths.append(p)
+    if learning_curves:
+        p = plot_learning_alone(learning_curves, out_dir / "fig3_learning_alone.png")
+        if p:
+            paths.append(p)
     return paths
+
+
+LEARNING_CURVE_HEADER = "kind,global_step,episodes,value"
+
+
+def learning_curve_rows(metrics_csv: Path, bucket_steps: int = 1_000_000,
+                        max_bytes: int | None = None) -> list[tuple]:
+    """A run's ``metrics.csv`` condensed for Fig. 3: per ``bucket_steps`` env steps the mean
+    return of the episodes that ended in it (``("return", step, episodes so far, mean)``),
+    and every periodic evaluation's C1 rate (``("eval_c1", step, episodes so far, rate)``).
+    A PPO run ends hundreds of thousands of episodes; this keeps a few hundred rows. Only the
+    first ``max_bytes`` of the file are read (a checkpoint's offset)."""
+    rows: list[tuple] = []
+    episodes, bucket, total, count = 0, None, 0.0, 0
+    step_text = "0"
+    with open(metrics_csv, newline="") as fh:
+        text = fh.read(max_bytes) if max_bytes is not None else fh.read()
+        for line in text.splitlines():
+            step_text, _, rest = line.partition(",")
+            tag, _, value = rest.rpartition(",")
+            if tag == "charts/episodic_return":
+                step = int(step_text)
+                b = step // bucket_steps
+                if bucket is not None and b != bucket and count:
+                    rows.append(("return", (bucket + 1) * bucket_steps, episodes, total / count))
+                    total, count = 0.0, 0
+                bucket = b
+                episodes += 1
+                total += float(value)
+                count += 1
+            elif tag == "eval/success_rate":
+                rows.append(("eval_c1", int(step_text), episodes, float(value)))
+    if count:
+        rows.append(("return", int(step_text), episodes, total / count))
+    return rows
+
+
+def write_learning_curve(metrics_csv: Path, out: Path) -> Path:
+    """:func:`learning_curve_rows` as a small CSV (``NAME_curve.csv`` beside a policy file)."""
+    from rocketland.io import atomic_write_bytes
+
+    lines = [LEARNING_CURVE_HEADER] + [f"{k},{s},{e},{v!r}" for k, s, e, v in learning_curve_rows(metrics_csv)]
+    atomic_write_bytes(Path(out), ("\n".join(lines) + "\n").encode())
+    return Path(out)
+
+
+def read_learning_curve(path: Path) -> dict[str, np.ndarray]:
+    """``{"return": [n, 3], "eval_c1": [m, 3]}`` arrays of (global_step, episodes, value)."""
+    out: dict[str, list] = {"return": [], "eval_c1": []}
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            out.setdefault(row["kind"], []).append((float(row["global_step"]), float(row["episodes"]),
+                                                    float(row["value"])))
+    return {k: np.asarray(v, dtype=float).reshape(-1, 3) for k, v in out.items()}
+
+
+def plot_learning_alone(curves: dict[str, list[Path]], path: Path, source: str = "") -> Path | None:
+    """Fig. 3 as the paper draws it, for runs that learned alone: episodic return (top) and
+    the C1 rate of the periodic evaluations (bottom), against episodes (left) and env steps
+    (right); per algorithm the mean of its seeds with the min-max band. ``source`` (e.g. the
+    CPU) goes into the title."""
+    fig, axes = _figure(2, 2, figsize=(11, 7), sharey="row")
+    drawn = False
+    for algo, files in curves.items():
+        data = [read_learning_curve(Path(f)) for f in files]
+        color = None
+        for row, (kind, scale) in enumerate((("return", 1.0), ("eval_c1", 100.0))):
+            series = [d[kind] for d in data if len(d.get(kind, ())) > 1]
+            if not series:
+                continue
+            for col, xi in enumerate((1, 0)):  # episodes, env steps
+                lo = max(s[0, xi] for s in series)
+                hi = min(s[-1, xi] for s in series)
+                if hi <= lo:
+                    continue
+                grid = np.linspace(lo, hi, 200)
+                stacked = np.array([np.interp(grid, s[:, xi], s[:, 2] * scale) for s in series])
+                label = f"{algo} ({len(series)} seed{'s' * (len(series) > 1)})"
+                color = _mean_and_spread(axes[row, col], grid, stacked, label=label, color=color)
+                drawn = True
+    if not drawn:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+        return None
+    for col, name in enumerate(("episodes", "env steps")):
+        axes[1, col].set_xlabel(name)
+    axes[0, 0].set_ylabel("episodic return (training reward)")
+    axes[1, 0].set_ylabel("periodic evaluation, C1 (%)")
+    axes[1, 0].set_ylim(-2, 102)
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    for ax in (axes[0, 0], axes[1, 0]):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="small")
+            break
+    fig.suptitle("Fig. 3: learning alone" + (f" ({source})" if source else ""))
+    return _save(fig, path)

@@ -105,7 +105,13 @@ def choose_num_threads(requested: int) -> int:
 
 
 def configure_torch(cfg: TrainConfig, device: torch.device, threads: int) -> None:
+    """Torch threads and determinism, and the physics kernel's Numba threads
+    (``run.physics_threads``)."""
     torch.set_num_threads(threads)
+    if cfg.run.physics_threads:
+        import numba
+
+        numba.set_num_threads(min(cfg.run.physics_threads, numba.config.NUMBA_NUM_THREADS))
     if cfg.run.deterministic_torch:
         if device.type == "cuda":
             os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")

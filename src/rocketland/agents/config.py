@@ -165,6 +165,11 @@ class RunConfig:
     num_threads: int = _f(
         0, "torch CPU threads; 0 = the cores not already busy at start (kept on resume); set "
         "it for bit-identical runs across differently loaded machines", lo=0, hi=1024)
+    physics_threads: int = _f(
+        1, "Numba threads of the batched physics kernel (0 = Numba's default, every core). 1: "
+        "with the learner's torch thread beside it, the threaded kernel made a PPO run on 2 cores "
+        "~30% slower alone and ~5x slower with a second run beside it (docs/results.md); rockets "
+        "are independent, so the thread count never changes a result", lo=0, hi=1024)
     eval_every: int = _f(50_000, "env steps between deterministic evaluations", lo=0,
                          hi=10**12)
     eval_episodes: int = _f(10, "fixed seeded evaluation cases", lo=1, hi=10_000)
