@@ -19,5 +19,5 @@ def test_there_are_configs():
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_shipped_config_is_valid(path):
     cfg = load_config(path)
-    assert cfg.agent.algo in ("ddpg", "td3", "sd3")
+    assert cfg.agent.algo in ("ddpg", "td3", "sd3", "ppo")
     LandingConfig.from_kwargs(**cfg.env_kwargs)  # raises ValueError on a bad env field
