@@ -25,28 +25,27 @@ from typing import Any
 import numpy as np
 import torch
 
-from rocketland.agents.config import PPOConfig, TrainConfig, config_from_dict
-from rocketland.agents.policy import atomic_save_safetensors, save_policy
+from rocketland.agents.config import PPOConfig, TrainConfig
+from rocketland.agents.policy import save_policy
 from rocketland.agents.ppo import PPOAgent, gae
 from rocketland.io import atomic_write_bytes
 from rocketland.training import (
-    CHECKPOINT_FORMAT,
     SUCCESS_WINDOW,
     ActionScaler,
     Checkpoint,
     MetricsLog,
-    _sha256,
+    checkpoint_config,
     choose_num_threads,
     configure_torch,
     episode_success,
     evaluate,
     evaluation_env_kwargs,
-    load_checkpoint,
     machine_description,
     make_vector_env,
     resolve_device,
     segment_seed,
     training_record,
+    write_checkpoint,
 )
 
 SUCCESS_MARK = 0.95  # the policy record notes the first periodic evaluation at or above this C1 rate
@@ -123,13 +122,7 @@ class PPOTrainer:
     @classmethod
     def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
                progress: bool = True, tensorboard: bool = True) -> PPOTrainer:
-        checkpoint = load_checkpoint(run_dir)
-        try:
-            cfg = config_from_dict(checkpoint.state["config"])
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"checkpoint state lacks a valid config: {exc}") from exc
-        if total_steps is not None:
-            cfg.run.total_steps = total_steps
+        cfg, checkpoint = checkpoint_config(run_dir, total_steps)
         return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard, _checkpoint=checkpoint)
 
     def _restore(self, ckpt: Checkpoint) -> int:
@@ -157,17 +150,9 @@ class PPOTrainer:
         return self.wall_clock_before + time.perf_counter() - self._process_start
 
     def save_checkpoint(self) -> Path:
-        import shutil
-
-        ckpt_root = self.run_dir / "checkpoints"
-        ckpt_dir = ckpt_root / f"step_{self.global_step:012d}"
-        ckpt_dir.mkdir(parents=True, exist_ok=True)
         tensors = self.agent.state_tensors()
         tensors["rng.torch_global"] = torch.get_rng_state()
-        atomic_save_safetensors(tensors, ckpt_dir / "agent.safetensors")
         state = {
-            "format": CHECKPOINT_FORMAT,
-            "global_step": self.global_step,
             "next_segment": self.segment + 1,
             "episodes": self.episodes,
             "num_updates": self.agent.num_updates,
@@ -185,15 +170,7 @@ class PPOTrainer:
                     "torch_action_noise": "agent.safetensors:rng.noise_gen"},
             "config": self.cfg.to_dict(),
         }
-        atomic_write_bytes(ckpt_dir / "state.json", (json.dumps(state, indent=1) + "\n").encode())
-        files = {name: _sha256(ckpt_dir / name) for name in ("agent.safetensors", "state.json")}
-        pointer = {"format": CHECKPOINT_FORMAT, "directory": ckpt_dir.name,
-                   "global_step": self.global_step, "files": files}
-        atomic_write_bytes(ckpt_root / "latest.json", (json.dumps(pointer, indent=1) + "\n").encode())
-        for old in ckpt_root.glob("step_*"):
-            if old.is_dir() and old.name != ckpt_dir.name:
-                shutil.rmtree(old, ignore_errors=True)
-        return ckpt_dir
+        return write_checkpoint(self.run_dir, self.global_step, tensors, state)
 
     # --- the loop --------------------------------------------------------------------------
     def _start_segment(self) -> np.ndarray:

@@ -326,6 +326,46 @@ def load_checkpoint(run_dir: str | Path) -> Checkpoint:
     return Checkpoint(state, tensors, replay)
 
 
+def checkpoint_config(run_dir: str | Path, total_steps: int | None = None) -> tuple[TrainConfig, Checkpoint]:
+    """The newest complete checkpoint of ``run_dir`` and the config saved in it
+    (``run.total_steps`` replaced when given): what every trainer's ``resume`` starts from."""
+    checkpoint = load_checkpoint(run_dir)
+    try:
+        cfg = config_from_dict(checkpoint.state["config"])
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"checkpoint state lacks a valid config: {exc}") from exc
+    if total_steps is not None:
+        cfg.run.total_steps = total_steps
+    return cfg, checkpoint
+
+
+def write_checkpoint(run_dir: Path, global_step: int, tensors: dict[str, torch.Tensor],
+                     state: dict[str, Any], replay: dict[str, np.ndarray] | None = None) -> Path:
+    """Write ``checkpoints/step_<N>/`` (``agent.safetensors``, ``replay.npz`` when given,
+    ``state.json`` with the format and step added), each file atomically, then point
+    ``checkpoints/latest.json`` at it with the files' SHA-256 digests, and remove older
+    checkpoints. Shared by the off-policy and the PPO trainer."""
+    ckpt_root = Path(run_dir) / "checkpoints"
+    ckpt_dir = ckpt_root / f"step_{global_step:012d}"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    atomic_save_safetensors(tensors, ckpt_dir / "agent.safetensors")
+    names = ["agent.safetensors"]
+    if replay is not None:
+        _atomic_save_npz(replay, ckpt_dir / "replay.npz")
+        names.append("replay.npz")
+    state = {"format": CHECKPOINT_FORMAT, "global_step": global_step, **state}
+    atomic_write_bytes(ckpt_dir / "state.json", (json.dumps(state, indent=1) + "\n").encode())
+    names.append("state.json")
+    files = {name: _sha256(ckpt_dir / name) for name in names}
+    pointer = {"format": CHECKPOINT_FORMAT, "directory": ckpt_dir.name,
+               "global_step": global_step, "files": files}
+    atomic_write_bytes(ckpt_root / "latest.json", (json.dumps(pointer, indent=1) + "\n").encode())
+    for old in ckpt_root.glob("step_*"):  # keep only the newest complete checkpoint
+        if old.is_dir() and old.name != ckpt_dir.name:
+            shutil.rmtree(old, ignore_errors=True)
+    return ckpt_dir
+
+
 def machine_description() -> dict[str, Any]:
     """Where a run trained: recorded in checkpoints and next to exported weights."""
     import platform
@@ -491,13 +531,7 @@ class Trainer:
     @classmethod
     def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
                progress: bool = True, tensorboard: bool = True) -> Trainer:
-        checkpoint = load_checkpoint(run_dir)
-        try:
-            cfg = config_from_dict(checkpoint.state["config"])
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"checkpoint state lacks a valid config: {exc}") from exc
-        if total_steps is not None:
-            cfg.run.total_steps = total_steps
+        cfg, checkpoint = checkpoint_config(run_dir, total_steps)
         return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard,
                    _checkpoint=checkpoint)
 
@@ -529,20 +563,13 @@ class Trainer:
 
     # --- checkpoint ------------------------------------------------------------------------
     def save_checkpoint(self) -> Path:
-        ckpt_root = self.run_dir / "checkpoints"
-        ckpt_dir = ckpt_root / f"step_{self.global_step:012d}"
-        ckpt_dir.mkdir(parents=True, exist_ok=True)
         tensors = self.agent.state_tensors()
         tensors["rng.torch_global"] = torch.get_rng_state()
-        atomic_save_safetensors(tensors, ckpt_dir / "agent.safetensors")
         arrays = self.buffer.state_arrays()
         if self.teacher_labels is not None:
             arrays["teacher_obs"] = self.teacher_labels["obs"]
             arrays["teacher_actions"] = self.teacher_labels["actions"]
-        _atomic_save_npz(arrays, ckpt_dir / "replay.npz")
         state = {
-            "format": CHECKPOINT_FORMAT,
-            "global_step": self.global_step,
             "next_segment": self.segment + 1,  # a resumed run starts the next segment
             "episodes": self.episodes,
             "num_updates": self.agent.num_updates,
@@ -563,16 +590,7 @@ class Trainer:
                     "torch_target_noise": "agent.safetensors:rng.noise_gen"},
             "config": self.cfg.to_dict(),
         }
-        atomic_write_bytes(ckpt_dir / "state.json", (json.dumps(state, indent=1) + "\n").encode())
-        files = {name: _sha256(ckpt_dir / name)
-                 for name in ("agent.safetensors", "replay.npz", "state.json")}
-        pointer = {"format": CHECKPOINT_FORMAT, "directory": ckpt_dir.name,
-                   "global_step": self.global_step, "files": files}
-        atomic_write_bytes(ckpt_root / "latest.json", (json.dumps(pointer, indent=1) + "\n").encode())
-        for old in ckpt_root.glob("step_*"):  # keep only the newest complete checkpoint
-            if old.is_dir() and old.name != ckpt_dir.name:
-                shutil.rmtree(old, ignore_errors=True)
-        return ckpt_dir
+        return write_checkpoint(self.run_dir, self.global_step, tensors, state, arrays)
 
     def wall_clock_s(self) -> float:
         """Seconds this run has trained, summed over every process that resumed it."""
