@@ -4,6 +4,7 @@ sidecar's layout, the example without rocketland, clear errors and no silent ove
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -139,7 +140,9 @@ def test_onnxruntime_in_the_loop_gives_the_same_c1_on_100_cases(name, tmp_path):
 def test_higher_critic_rule_is_baked_into_the_graph(tmp_path):
     source = json.loads(resolve_policy_path("sd3").read_text())
     source["action_selection"] = "higher_critic"
-    source["weights"] = str(resolve_policy_path("sd3").with_suffix(".safetensors"))
+    # a policy file's weights live in its own folder: copy them beside the edited file
+    shutil.copyfile(resolve_policy_path("sd3").with_suffix(".safetensors"), tmp_path / "hc.safetensors")
+    source["weights"] = "hc.safetensors"
     (tmp_path / "hc.json").write_text(json.dumps(source))
     result = export_onnx(tmp_path / "hc.json", tmp_path / "hc.onnx")
     policy, model = load_policy(tmp_path / "hc.json"), OnnxPolicy(result["model"])

@@ -15,9 +15,6 @@ continuous PPO leaves this out; Pardo et al. 2018 show why it matters).
 
 from __future__ import annotations
 
-import collections
-import json
-import random
 import time
 from pathlib import Path
 from typing import Any
@@ -28,22 +25,11 @@ import torch
 from rocketland.agents.config import PPOConfig, TrainConfig
 from rocketland.agents.policy import save_policy
 from rocketland.agents.ppo import PPOAgent, gae
-from rocketland.io import atomic_write_bytes
 from rocketland.training import (
-    SUCCESS_WINDOW,
-    ActionScaler,
     Checkpoint,
-    MetricsLog,
-    checkpoint_config,
-    choose_num_threads,
-    configure_torch,
-    episode_success,
+    RunBase,
     evaluate,
-    evaluation_env_kwargs,
     machine_description,
-    make_vector_env,
-    resolve_device,
-    segment_seed,
     training_record,
     write_checkpoint,
 )
@@ -63,122 +49,44 @@ class _DeterministicActor:
         return self.agent.actor(obs_t).cpu().numpy()
 
 
-class PPOTrainer:
+class PPOTrainer(RunBase):
     """``PPOTrainer(cfg, run_dir).train()``; ``PPOTrainer.resume(run_dir).train()`` continues."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, progress: bool = True,
                  tensorboard: bool = True, _checkpoint: Checkpoint | None = None):
         if not isinstance(cfg.agent, PPOConfig):
             raise ValueError("PPOTrainer needs agent.algo = 'ppo'")
-        self.cfg, self.run_dir = cfg, Path(run_dir)
-        self.progress, self.tensorboard = progress, tensorboard
-        run, pc = cfg.run, cfg.agent
-        if _checkpoint is None and (self.run_dir / "checkpoints" / "latest.json").exists():
-            raise ValueError(f"{self.run_dir} already holds a run; pass --resume to continue "
-                             "it or choose another --run-dir")
-        if run.init_policy:
+        if cfg.run.init_policy:
             raise ValueError("run.init_policy: PPO runs start from scratch")
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.device = resolve_device(run.device)
-        self.num_threads = (int(_checkpoint.state.get("num_threads", 0)) if _checkpoint
-                            else 0) or choose_num_threads(run.num_threads)
-        configure_torch(cfg, self.device, self.num_threads)
-        random.seed(run.seed)
-        torch.manual_seed(run.seed)
-        self.rng = np.random.default_rng(run.seed)
-
-        self.envs = make_vector_env(run.env_id, run.num_envs, cfg.env_kwargs)
-        self.eval_envs = make_vector_env(run.env_id, run.eval_episodes, evaluation_env_kwargs(cfg.env_kwargs))
-        obs_space, act_space = self.envs.single_observation_space, self.envs.single_action_space
-        if len(obs_space.shape) != 1:
-            raise ValueError(f"need a flat observation vector, got shape {obs_space.shape}")
-        self.scaler = ActionScaler(act_space)
-        self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+        self._setup(cfg, run_dir, progress, tensorboard, _checkpoint)
+        run, pc = cfg.run, cfg.agent
         self.agent = PPOAgent(self.obs_dim, self.act_dim, pc, self.device, run.seed)
         self.batch_size = run.num_envs * pc.num_steps
         if self.batch_size < pc.num_minibatches:
             raise ValueError(f"agent.num_minibatches = {pc.num_minibatches} exceeds the rollout "
                              f"of num_envs x num_steps = {self.batch_size} samples")
 
-        self.global_step = 0
-        self.segment = 0
-        self.episodes = 0
-        self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
-        self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
-        self.last_eval: dict[str, float] = {}
-        self.last_eval_step: int | None = None  # env step of the newest logged evaluation
         self.first_success_mark: dict[str, float] | None = None
-        self.wall_clock_before = 0.0
-        self._process_start = time.perf_counter()
-        csv_offset = None
-        if _checkpoint is not None:
-            csv_offset = self._restore(_checkpoint)
-        self.log = MetricsLog(self.run_dir, csv_offset, self.global_step, tensorboard)
-        if _checkpoint is None:
-            atomic_write_bytes(self.run_dir / "config.json",
-                               (json.dumps(cfg.to_dict(), indent=2) + "\n").encode())
+        self._open_log(_checkpoint)
 
     # --- resume and checkpoints ------------------------------------------------------------
-    @classmethod
-    def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
-               progress: bool = True, tensorboard: bool = True) -> PPOTrainer:
-        cfg, checkpoint = checkpoint_config(run_dir, total_steps)
-        return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard, _checkpoint=checkpoint)
 
     def _restore(self, ckpt: Checkpoint) -> int:
         s = ckpt.state
         try:
             self.agent.load_state_tensors(ckpt.tensors)
-            self.global_step = int(s["global_step"])
-            self.segment = int(s["next_segment"])
-            self.episodes = int(s["episodes"])
-            self.recent_success.extend(float(x) for x in s["recent_success"])
-            self.recent_return.extend(float(x) for x in s["recent_return"])
-            self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
-            self.last_eval_step = s.get("last_eval_step")
             self.first_success_mark = s.get("first_success_mark")
-            self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
-            self.rng.bit_generator.state = s["rng"]["numpy"]
-            version, internal, gauss = s["rng"]["python"]
-            random.setstate((version, tuple(internal), gauss))
-            torch.set_rng_state(ckpt.tensors["rng.torch_global"])
-            return int(s["csv_offset"])
+            return self._restore_counters(ckpt)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise ValueError(f"checkpoint state is incomplete or invalid: {exc}") from exc
-
-    def wall_clock_s(self) -> float:
-        return self.wall_clock_before + time.perf_counter() - self._process_start
 
     def save_checkpoint(self) -> Path:
         tensors = self.agent.state_tensors()
         tensors["rng.torch_global"] = torch.get_rng_state()
-        state = {
-            "next_segment": self.segment + 1,
-            "episodes": self.episodes,
-            "num_updates": self.agent.num_updates,
-            "num_threads": self.num_threads,
-            "wall_clock_s": self.wall_clock_s(),
-            "machine": machine_description(),
-            "recent_success": list(self.recent_success),
-            "recent_return": list(self.recent_return),
-            "last_eval": self.last_eval,
-            "last_eval_step": self.last_eval_step,
-            "first_success_mark": self.first_success_mark,
-            "csv_offset": self.log.offset(),
-            "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
-                    "torch_global": "agent.safetensors:rng.torch_global",
-                    "torch_action_noise": "agent.safetensors:rng.noise_gen"},
-            "config": self.cfg.to_dict(),
-        }
+        state = {**self._common_state(), "first_success_mark": self.first_success_mark}
         return write_checkpoint(self.run_dir, self.global_step, tensors, state)
 
     # --- the loop --------------------------------------------------------------------------
-    def _start_segment(self) -> np.ndarray:
-        obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
-        self.ep_return = np.zeros(self.cfg.run.num_envs)
-        self.ep_length = np.zeros(self.cfg.run.num_envs, dtype=np.int64)
-        return obs
-
     def _run_eval(self) -> None:
         if self.last_eval_step == self.global_step:
             return  # logged before the checkpoint this run resumed from: one row per evaluation
@@ -291,23 +199,8 @@ class PPOTrainer:
         """Whether the last rollout passed a multiple of ``every`` env steps."""
         return self.global_step // every > (self.global_step - self.batch_size) // every
 
-    def _finish_episode(self, i: int, infos: dict[str, Any]) -> None:
-        self.episodes += 1
-        self.recent_return.append(float(self.ep_return[i]))
-        self.log.log(self.global_step, "charts/episodic_return", float(self.ep_return[i]))
-        self.log.log(self.global_step, "charts/episodic_length", int(self.ep_length[i]))
-        success = episode_success(infos, i)
-        if success is not None:
-            self.recent_success.append(float(success))
-            self.log.log(self.global_step, "charts/success_rate", float(np.mean(self.recent_success)))
-        self.ep_return[i], self.ep_length[i] = 0.0, 0
-
     def _postfix(self, sps: float) -> dict[str, str]:
-        post = {"ep": str(self.episodes), "sps": f"{sps:.0f}"}
-        if self.recent_return:
-            post["return"] = f"{np.mean(self.recent_return):.1f}"
-        if self.recent_success:
-            post["success"] = f"{100 * np.mean(self.recent_success):.0f}%"
+        post = self._postfix_counts(sps)
         if "eval/success_rate" in self.last_eval:
             post["eval C1"] = f"{100 * self.last_eval['eval/success_rate']:.0f}%"
         return post

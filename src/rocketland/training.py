@@ -462,21 +462,32 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
 # ---------------------------------------------------------------------------------------
 # the trainer
 
-class Trainer:
-    """``Trainer(cfg, run_dir).train()``; ``Trainer.resume(run_dir).train()`` continues."""
+class RunBase:
+    """What every trainer shares: the run directory, device and threads, seeding, the
+    training and evaluation envs, episode counters and logs, the common part of a
+    checkpoint's state and its restore. :class:`Trainer` (DDPG/TD3/SD3) and
+    :class:`rocketland.ppo_training.PPOTrainer` add their agent and loop."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, progress: bool = True,
-                 tensorboard: bool = True, _checkpoint: Checkpoint | None = None):
+    @classmethod
+    def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
+               progress: bool = True, tensorboard: bool = True):
+        """The run in ``run_dir``, continued from its newest checkpoint (``total_steps``
+        may extend it)."""
+        cfg, checkpoint = checkpoint_config(run_dir, total_steps)
+        return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard, _checkpoint=checkpoint)
+
+    def _setup(self, cfg: TrainConfig, run_dir: str | Path, progress: bool, tensorboard: bool,
+               checkpoint: Checkpoint | None) -> None:
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.progress, self.tensorboard = progress, tensorboard
-        run, agent_cfg = cfg.run, cfg.agent
-        if _checkpoint is None and (self.run_dir / "checkpoints" / "latest.json").exists():
+        run = cfg.run
+        if checkpoint is None and (self.run_dir / "checkpoints" / "latest.json").exists():
             raise ValueError(f"{self.run_dir} already holds a run; pass --resume to continue "
                              "it or choose another --run-dir")
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.device = resolve_device(run.device)
         # a resumed run keeps its thread count: matmul results may depend on it
-        self.num_threads = (int(_checkpoint.state.get("num_threads", 0)) if _checkpoint
+        self.num_threads = (int(checkpoint.state.get("num_threads", 0)) if checkpoint
                             else 0) or choose_num_threads(run.num_threads)
         configure_torch(cfg, self.device, self.num_threads)
 
@@ -493,6 +504,105 @@ class Trainer:
         self.scaler = ActionScaler(act_space)
         self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
 
+        self.global_step = 0
+        self.segment = 0
+        self.episodes = 0
+        self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
+        self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
+        self.last_eval: dict[str, float] = {}
+        self.last_eval_step: int | None = None  # env step of the newest logged evaluation
+        self.wall_clock_before = 0.0  # s of training in earlier processes (resumed runs)
+        self._process_start = time.perf_counter()
+
+    def _open_log(self, checkpoint: Checkpoint | None) -> None:
+        """Restore from ``checkpoint`` (if any), then open the metrics log at its offset; a
+        fresh run writes its ``config.json``."""
+        csv_offset = self._restore(checkpoint) if checkpoint is not None else None
+        self.log = MetricsLog(self.run_dir, csv_offset, self.global_step, self.tensorboard)
+        if checkpoint is None:
+            atomic_write_bytes(self.run_dir / "config.json",
+                               (json.dumps(self.cfg.to_dict(), indent=2) + "\n").encode())
+
+    def _restore(self, ckpt: Checkpoint) -> int:  # pragma: no cover - each trainer has its own
+        raise NotImplementedError
+
+    def _restore_counters(self, ckpt: Checkpoint) -> int:
+        """Counters, rolling statistics, wall-clock and random generators of a checkpoint;
+        returns the metrics log's offset."""
+        s = ckpt.state
+        self.global_step = int(s["global_step"])
+        self.segment = int(s["next_segment"])
+        self.episodes = int(s["episodes"])
+        self.recent_success.extend(float(x) for x in s["recent_success"])
+        self.recent_return.extend(float(x) for x in s["recent_return"])
+        self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
+        self.last_eval_step = s.get("last_eval_step")
+        self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
+        self.rng.bit_generator.state = s["rng"]["numpy"]
+        version, internal, gauss = s["rng"]["python"]
+        random.setstate((version, tuple(internal), gauss))
+        torch.set_rng_state(ckpt.tensors["rng.torch_global"])
+        return int(s["csv_offset"])
+
+    def _common_state(self) -> dict[str, Any]:
+        """The part of a checkpoint's ``state.json`` every trainer writes."""
+        return {
+            "next_segment": self.segment + 1,  # a resumed run starts the next segment
+            "episodes": self.episodes,
+            "num_updates": self.agent.num_updates,
+            "num_threads": self.num_threads,
+            "wall_clock_s": self.wall_clock_s(),
+            "machine": machine_description(),
+            "recent_success": list(self.recent_success),
+            "recent_return": list(self.recent_return),
+            "last_eval": self.last_eval,
+            "last_eval_step": self.last_eval_step,
+            "csv_offset": self.log.offset(),
+            "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
+            "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
+                    "torch_global": "agent.safetensors:rng.torch_global",
+                    "agent_noise": "agent.safetensors:rng.noise_gen"},
+            "config": self.cfg.to_dict(),
+        }
+
+    def wall_clock_s(self) -> float:
+        """Seconds this run has trained, summed over every process that resumed it."""
+        return self.wall_clock_before + time.perf_counter() - self._process_start
+
+    def _start_segment(self) -> np.ndarray:
+        obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
+        self.ep_return = np.zeros(self.cfg.run.num_envs)
+        self.ep_length = np.zeros(self.cfg.run.num_envs, dtype=np.int64)
+        return obs
+
+    def _finish_episode(self, i: int, infos: dict[str, Any]) -> None:
+        """Count and log the episode that env ``i`` just ended (CleanRL's chart tags)."""
+        self.episodes += 1
+        self.recent_return.append(float(self.ep_return[i]))
+        self.log.log(self.global_step, "charts/episodic_return", float(self.ep_return[i]))
+        self.log.log(self.global_step, "charts/episodic_length", int(self.ep_length[i]))
+        success = episode_success(infos, i)
+        if success is not None:
+            self.recent_success.append(float(success))
+            self.log.log(self.global_step, "charts/success_rate", float(np.mean(self.recent_success)))
+        self.ep_return[i], self.ep_length[i] = 0.0, 0
+
+    def _postfix_counts(self, sps: float) -> dict[str, str]:
+        post = {"ep": str(self.episodes), "sps": f"{sps:.0f}"}
+        if self.recent_return:
+            post["return"] = f"{np.mean(self.recent_return):.1f}"
+        if self.recent_success:
+            post["success"] = f"{100 * np.mean(self.recent_success):.0f}%"
+        return post
+
+
+class Trainer(RunBase):
+    """``Trainer(cfg, run_dir).train()``; ``Trainer.resume(run_dir).train()`` continues."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, *, progress: bool = True,
+                 tensorboard: bool = True, _checkpoint: Checkpoint | None = None):
+        self._setup(cfg, run_dir, progress, tensorboard, _checkpoint)
+        run, agent_cfg = cfg.run, cfg.agent
         self.agent = make_agent(self.obs_dim, self.act_dim, agent_cfg, self.device, run.seed)
         self.init_policy_record: dict[str, Any] | None = None
         if run.init_policy and _checkpoint is None:
@@ -510,54 +620,21 @@ class Trainer:
             if agent_cfg.obs_normalization:  # the teacher's labels are fitted on raw observations
                 raise ValueError("agent.obs_normalization = true does not combine with an "
                                  "[imitation] teacher; set one of them off")
-        self.global_step = 0
-        self.segment = 0
-        self.episodes = 0
-        self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
-        self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
-        self.last_eval: dict[str, float] = {}
-        self.last_eval_step: int | None = None  # env step of the newest logged evaluation
-        self.wall_clock_before = 0.0  # s of training in earlier processes (resumed runs)
-        self._process_start = time.perf_counter()
-        csv_offset = None
-        if _checkpoint is not None:
-            csv_offset = self._restore(_checkpoint)
-        self.log = MetricsLog(self.run_dir, csv_offset, self.global_step, tensorboard)
-        if _checkpoint is None:
-            atomic_write_bytes(self.run_dir / "config.json",
-                               (json.dumps(cfg.to_dict(), indent=2) + "\n").encode())
+        self._open_log(_checkpoint)
 
     # --- resume ----------------------------------------------------------------------------
-    @classmethod
-    def resume(cls, run_dir: str | Path, *, total_steps: int | None = None,
-               progress: bool = True, tensorboard: bool = True) -> Trainer:
-        cfg, checkpoint = checkpoint_config(run_dir, total_steps)
-        return cls(cfg, run_dir, progress=progress, tensorboard=tensorboard,
-                   _checkpoint=checkpoint)
 
     def _restore(self, ckpt: Checkpoint) -> int:
         s = ckpt.state
         try:
             self.agent.load_state_tensors(ckpt.tensors)
             self.buffer.load_state_arrays(ckpt.replay)
-            self.global_step = int(s["global_step"])
-            self.segment = int(s["next_segment"])
-            self.episodes = int(s["episodes"])
-            self.recent_success.extend(float(x) for x in s["recent_success"])
-            self.recent_return.extend(float(x) for x in s["recent_return"])
-            self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
-            self.last_eval_step = s.get("last_eval_step")
-            self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
             self.init_policy_record = s.get("init_policy")
             self.imitation_record = s.get("imitation")
             if self.cfg.imitation.enabled:
                 self.teacher_labels = {"obs": ckpt.replay["teacher_obs"],
                                        "actions": ckpt.replay["teacher_actions"]}
-            self.rng.bit_generator.state = s["rng"]["numpy"]
-            version, internal, gauss = s["rng"]["python"]
-            random.setstate((version, tuple(internal), gauss))
-            torch.set_rng_state(ckpt.tensors["rng.torch_global"])
-            return int(s["csv_offset"])
+            return self._restore_counters(ckpt)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise ValueError(f"checkpoint state is incomplete or invalid: {exc}") from exc
 
@@ -569,40 +646,11 @@ class Trainer:
         if self.teacher_labels is not None:
             arrays["teacher_obs"] = self.teacher_labels["obs"]
             arrays["teacher_actions"] = self.teacher_labels["actions"]
-        state = {
-            "next_segment": self.segment + 1,  # a resumed run starts the next segment
-            "episodes": self.episodes,
-            "num_updates": self.agent.num_updates,
-            "num_threads": self.num_threads,
-            "wall_clock_s": self.wall_clock_s(),
-            "machine": machine_description(),
-            "recent_success": list(self.recent_success),
-            "recent_return": list(self.recent_return),
-            "last_eval": self.last_eval,
-            "last_eval_step": self.last_eval_step,
-            "csv_offset": self.log.offset(),
-            "init_policy": self.init_policy_record,
-            "imitation": self.imitation_record,
-            "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
-            "rng": {"numpy": self.rng.bit_generator.state,
-                    "python": list(random.getstate()),
-                    "torch_global": "agent.safetensors:rng.torch_global",
-                    "torch_target_noise": "agent.safetensors:rng.noise_gen"},
-            "config": self.cfg.to_dict(),
-        }
+        state = {**self._common_state(), "init_policy": self.init_policy_record,
+                 "imitation": self.imitation_record}
         return write_checkpoint(self.run_dir, self.global_step, tensors, state, arrays)
 
-    def wall_clock_s(self) -> float:
-        """Seconds this run has trained, summed over every process that resumed it."""
-        return self.wall_clock_before + time.perf_counter() - self._process_start
-
     # --- the loop --------------------------------------------------------------------------
-    def _start_segment(self) -> np.ndarray:
-        obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
-        self.ep_return = np.zeros(self.cfg.run.num_envs)
-        self.ep_length = np.zeros(self.cfg.run.num_envs, dtype=np.int64)
-        return obs
-
     def _run_eval(self) -> None:
         if self.last_eval_step == self.global_step:
             return  # logged before the checkpoint this run resumed from: one row per evaluation
@@ -651,16 +699,7 @@ class Trainer:
             self.ep_return += reward
             self.ep_length += 1
             for i in np.flatnonzero(terminated | truncated):
-                self.episodes += 1
-                self.recent_return.append(float(self.ep_return[i]))
-                self.log.log(self.global_step, "charts/episodic_return", float(self.ep_return[i]))
-                self.log.log(self.global_step, "charts/episodic_length", int(self.ep_length[i]))
-                success = episode_success(infos, i)
-                if success is not None:
-                    self.recent_success.append(float(success))
-                    self.log.log(self.global_step, "charts/success_rate",
-                                 float(np.mean(self.recent_success)))
-                self.ep_return[i], self.ep_length[i] = 0.0, 0
+                self._finish_episode(int(i), infos)
             # 4. learn
             for _ in range(updates_due(agent_cfg.updates_per_step, agent_cfg.learning_starts,
                                        self.global_step, n)):
@@ -726,11 +765,7 @@ class Trainer:
 
     def _postfix(self, start_step: int, start_time: float) -> dict[str, str]:
         sps = (self.global_step - start_step) / max(time.perf_counter() - start_time, 1e-9)
-        post = {"ep": str(self.episodes), "sps": f"{sps:.0f}"}
-        if self.recent_return:
-            post["return"] = f"{np.mean(self.recent_return):.1f}"
-        if self.recent_success:
-            post["success"] = f"{100 * np.mean(self.recent_success):.0f}%"
+        post = self._postfix_counts(sps)
         if "eval/episodic_return" in self.last_eval:
             post["eval"] = f"{self.last_eval['eval/episodic_return']:.1f}"
         return post

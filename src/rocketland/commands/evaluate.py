@@ -104,22 +104,23 @@ def _training_logs(run_dirs) -> dict[str, list[Path]]:
     return logs
 
 
-def _shipped_learning_curves() -> dict[str, list[Path]]:
-    """``NAME_curve.csv`` files of the shipped policies that learned alone, by algorithm."""
+def _shipped_files(pattern: str) -> dict[str, list[Path]]:
+    """Files of the shipped policies' folder matching ``pattern``, by algorithm (the name's
+    first part: ``sd3_seed1_progress.csv`` -> sd3)."""
     from importlib import resources
 
     root = Path(str(resources.files("rocketland") / "policies"))
-    curves: dict[str, list[Path]] = {}
-    for f in sorted(root.glob("*_curve.csv")) if root.exists() else []:
-        curves.setdefault(f.name.split("_")[0], []).append(f)
-    return curves
+    found: dict[str, list[Path]] = {}
+    for f in sorted(root.glob(pattern)) if root.exists() else []:
+        found.setdefault(f.name.split("_")[0], []).append(f)
+    return found
+
+
+def _shipped_learning_curves() -> dict[str, list[Path]]:
+    """``NAME_curve.csv`` of the shipped policies that learned alone (Fig. 3, learning alone)."""
+    return _shipped_files("*_curve.csv")
 
 
 def _shipped_training_logs() -> dict[str, list[Path]]:
-    from importlib import resources
-
-    root = Path(str(resources.files("rocketland") / "policies"))
-    logs: dict[str, list[Path]] = {}
-    for f in sorted(root.glob("*_progress*.csv")) if root.exists() else []:
-        logs.setdefault(f.name.split("_")[0], []).append(f)
-    return logs
+    """``NAME_progress.csv`` of the shipped policies (Fig. 3)."""
+    return _shipped_files("*_progress*.csv")
