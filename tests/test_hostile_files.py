@@ -274,7 +274,8 @@ def test_shipped_policies_keep_only_their_observation_mode():
         if name == "gfold":
             continue
         c = evaluation.make_controller(name)
-        assert c.env_kwargs == {"observation": "extended"} and not c.policy_env
+        mode = json.loads(evaluation.shipped_policy_path(name).read_text())["env_kwargs"]["observation"]
+        assert c.env_kwargs == {"observation": mode} and not c.policy_env
 
 
 @pytest.mark.parametrize("env_kwargs, difference", [
