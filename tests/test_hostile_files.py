@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -333,12 +333,19 @@ def _link(meta, folder):
 ])
 def test_the_weights_path_and_interface_are_checked_before_anything_is_opened(tmp_path, change, message):
     path = policy_copy(tmp_path, change)
-    signal.alarm(20)  # a FIFO used to hang the load
+    # a FIFO used to hang the load inside native code that holds the GIL (no signal or thread
+    # reaches it): should it ever block again, a writer process opens the FIFO after 10 s,
+    # the read ends, and the test fails instead of hanging
+    fifo = path.parent / "fifo.safetensors"
+    release = (subprocess.Popen(["sh", "-c", 'sleep 10; : > "$0"', str(fifo)])
+               if fifo.exists() else None)
     try:
         with pytest.raises(ValueError, match=message):
             load_policy(path)
     finally:
-        signal.alarm(0)
+        if release is not None:
+            release.kill()
+            release.wait()
 
 
 def test_training_only_env_kwargs_are_ignored_and_observation_is_checked(tmp_path):
