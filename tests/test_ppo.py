@@ -137,3 +137,16 @@ def test_export_of_a_ppo_run_writes_a_condensed_learning_curve(tmp_path):
                    if ",charts/episodic_return," in line)
     assert curve["return"][-1, 1] == episodes
     assert plot_learning_alone({"ppo": [curve_file, curve_file]}, tmp_path / "fig.png").exists()
+
+
+def test_the_std_floor_falls_linearly_over_the_run(tmp_path):
+    cfg = ppo_config(total_steps=4096)
+    cfg.agent.log_std_min, cfg.agent.log_std_min_decay = -1.0, 1.0
+    trainer = PPOTrainer(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    with torch.no_grad():
+        trainer.agent.log_std.fill_(-5.0)  # below every floor: the floor decides the std
+    for step, floor in ((0, -1.0), (1024, -1.25), (2048, -1.5), (4096, -2.0)):
+        trainer.global_step = step
+        trainer.agent.log_std_floor = trainer._log_std_floor()
+        assert trainer.agent.log_std_floor == pytest.approx(floor)
+        assert torch.allclose(trainer.agent.std(), torch.full((trainer.act_dim,), math.exp(floor)))

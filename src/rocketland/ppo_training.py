@@ -107,6 +107,10 @@ class PPOTrainer(RunBase):
         frac = 1.0 - self.global_step / self.cfg.run.total_steps
         return pc.learning_rate * max(frac, pc.lr_final_fraction)
 
+    def _log_std_floor(self) -> float:
+        pc = self.cfg.agent
+        return pc.log_std_min - pc.log_std_min_decay * min(self.global_step / self.cfg.run.total_steps, 1.0)
+
     def train(self, *, _stop_after: int | None = None) -> dict[str, Any]:
         """Run to ``run.total_steps`` env steps (whole rollouts). ``_stop_after`` (tests)
         simulates a crash after that many env steps, without a final checkpoint."""
@@ -127,6 +131,7 @@ class PPOTrainer(RunBase):
         while self.global_step < run.total_steps:
             if pc.lr_schedule == "linear":
                 self.agent.optimizer.param_groups[0]["lr"] = self._learning_rate()
+            self.agent.log_std_floor = self._log_std_floor()
             # 1. rollout
             for t in range(steps):
                 obs_t = torch.as_tensor(obs, device=dev)

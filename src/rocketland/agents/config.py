@@ -223,6 +223,10 @@ class PPOConfig:
     log_std_min: float = _f(
         -2.3, "std floor 0.1: without it the std collapses to ~0.04 before the last 100 m are "
         "learned and learning stops", lo=-20.0, hi=2.0)
+    log_std_min_decay: float = _f(
+        0.0, "the std floor falls linearly by this (in log units) over total_steps, from "
+        "log_std_min: a floor keeps exploring while the landing is learned, a lower one at the "
+        "end lets the last metres be learned precisely; 0 = a constant floor", lo=0.0, hi=20.0)
     reward_scale: float = _f(0.1, "rewards x this before the critic sees them: returns of "
                              "several hundred scaled to tens", lo=1e-6, hi=1e6)
 

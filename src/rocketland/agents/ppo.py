@@ -93,6 +93,7 @@ class PPOAgent:
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(int(seed))
         self.num_updates = 0
+        self.log_std_floor = float(cfg.log_std_min)  # the trainer lowers it when log_std_min_decay > 0
 
     def policy_modules(self) -> dict[str, nn.Module]:
         """What a policy file holds: the deterministic actor (with its normaliser)."""
@@ -131,7 +132,7 @@ class PPOAgent:
         self.generator.set_state(tensors["rng.noise_gen"])
 
     def std(self) -> torch.Tensor:
-        return torch.exp(torch.clamp(self.log_std, min=self.cfg.log_std_min))
+        return torch.exp(torch.clamp(self.log_std, min=self.log_std_floor))
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
