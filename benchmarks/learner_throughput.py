@@ -1,8 +1,8 @@
 """Env steps per second of collection plus learning, for four trainers, in one run.
 
-1. the parallel SD3 recipe (``configs/experiments/sd3-parallel.toml``: 1024 envs, FastTD3's
+1. the parallel SD3 recipe (``configs/sd3_rocket.toml``: 1024 envs, FastTD3's
    large batches and few updates per vector step);
-2. the parallel TD3 recipe (``configs/experiments/td3-parallel.toml``);
+2. the parallel TD3 recipe (``configs/td3_rocket.toml``);
 3. PPO (``configs/ppo_rocket.toml`` if present, else ``agent.algo = "ppo"`` defaults at
    1024 envs);
 4. the off-policy trainer as configured before the parallel recipes,
@@ -35,8 +35,8 @@ from rocketland.training import make_trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTENDERS = {
-    "sd3 parallel": ROOT / "configs" / "experiments" / "sd3-parallel.toml",
-    "td3 parallel": ROOT / "configs" / "experiments" / "td3-parallel.toml",
+    "sd3 parallel": ROOT / "configs" / "sd3_rocket.toml",
+    "td3 parallel": ROOT / "configs" / "td3_rocket.toml",
     "ppo": ROOT / "configs" / "ppo_rocket.toml",
     "current trainer (sd3-pure-rl)": ROOT / "configs" / "experiments" / "sd3-pure-rl.toml",
 }

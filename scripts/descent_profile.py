@@ -20,7 +20,7 @@ GATES_M = (1500.0, 800.0, 400.0, 200.0, 100.0, 50.0, 20.0, 5.0)
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("results_dir", type=Path)
-    p.add_argument("--controller", default="sd3")
+    p.add_argument("--controller", default="ppo")
     p.add_argument("--all", action="store_true", help="every case, not only the failures "
                    "and three successes")
     args = p.parse_args()

@@ -3,7 +3,7 @@ reward terms on seeded Table-2 cases. A sanity check of a reward design (does th
 baseline score far above simple policies?) and a diagnosis of a trained policy.
 
     .venv/bin/python scripts/reward_probe.py                       # gfold + constant throttles
-    .venv/bin/python scripts/reward_probe.py --policy src/rocketland/policies/sd3.json
+    .venv/bin/python scripts/reward_probe.py --policy src/rocketland/policies/sd3-dagger.json
 
 The reward is the ``[env_kwargs].reward`` of ``--config`` (default
 configs/experiments/sd3-pure-rl.toml, the tracking-field reward); starts are Table 2

@@ -3,7 +3,7 @@ the field's velocity v_track and the action, once a second below --below m and e
 the last second. The diagnosis behind docs/training-notes.md, session 3 (the session-2 SD3
 policy lowered its throttle in the last 20 m).
 
-    .venv/bin/python scripts/trace_policy.py src/rocketland/policies/sd3.json [--cases 2]
+    .venv/bin/python scripts/trace_policy.py src/rocketland/policies/sd3-dagger.json [--cases 2]
     .venv/bin/python scripts/trace_policy.py gfold
 """
 

@@ -459,7 +459,7 @@ def test_old_agent_keys_are_read_with_a_deprecation_note():
 
     import rocketland
 
-    record = Path(rocketland.__file__).parent / "policies" / "sd3.json"
+    record = Path(rocketland.__file__).parent / "policies" / "sd3-dagger.json"
     old = json.loads(record.read_text())["training"]["config"]
     assert old["agent"]["fused_update"] is True  # as the shipped file records it
     with pytest.warns(DeprecationWarning, match="agent.fused_update"):

@@ -21,3 +21,26 @@ def test_shipped_config_is_valid(path):
     cfg = load_config(path)
     assert cfg.agent.algo in ("ddpg", "td3", "sd3", "ppo")
     LandingConfig.from_kwargs(**cfg.env_kwargs)  # raises ValueError on a bad env field
+
+
+def test_a_variant_states_only_what_it_changes(tmp_path):
+    (tmp_path / "base.toml").write_text('[agent]\nalgo = "td3"\nbatch_size = 512\ngamma = 0.99\n'
+                                        '[env_kwargs]\nreward = { success = 100.0, fail = 10.0 }\n')
+    (tmp_path / "variant.toml").write_text('base = "base.toml"\n[agent]\ngamma = 0.995\n'
+                                           '[env_kwargs]\nreward = { fail = 20.0 }\n')
+    cfg = load_config(tmp_path / "variant.toml")
+    assert (cfg.agent.algo, cfg.agent.batch_size, cfg.agent.gamma) == ("td3", 512, 0.995)
+    assert cfg.env_kwargs["reward"] == {"success": 100.0, "fail": 20.0}  # tables merge key by key
+
+
+def test_a_bad_base_is_named(tmp_path):
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n')
+    with pytest.raises(ValueError, match="makes a cycle"):
+        load_config(tmp_path / "a.toml")
+    (tmp_path / "c.toml").write_text('base = "missing.toml"\n')
+    with pytest.raises(ValueError, match="no such file"):
+        load_config(tmp_path / "c.toml")
+    (tmp_path / "d.toml").write_text('base = 3\n')
+    with pytest.raises(ValueError, match="base must be the path"):
+        load_config(tmp_path / "d.toml")

@@ -167,10 +167,10 @@ def test_batched_policy_evaluation_equals_the_sequential_path():
     """All cases in one vector env with one batched forward per step: every record and
     trajectory equals flying the cases one by one through the single env (both SD3 rules)."""
     cases = evaluation.evaluation_cases(4, seed=5)
-    higher = evaluation.make_controller("sd3")
+    higher = evaluation.make_controller("sd3-dagger")
     higher.name = "sd3_higher_critic"
     higher.policy.action_selection = "higher_critic"
-    controllers = [evaluation.make_controller("sd3"), higher, evaluation.make_controller("ddpg")]
+    controllers = [evaluation.make_controller("sd3-dagger"), higher, evaluation.make_controller("ddpg-dagger")]
     optimal = [4000.0, 4100.0, np.nan, 4200.0]
     batched = evaluation.evaluate(controllers, cases, seed=5, progress=False, optimal=optimal)
     sequential = evaluation.evaluate(controllers, cases, seed=5, progress=False, optimal=optimal, batched=False)
@@ -197,3 +197,16 @@ def test_guidance_cases_in_a_process_pool_equal_the_sequential_path():
     sequential = evaluation.evaluate(["gfold"], cases, progress=False, batched=False)
     _same_results(pooled, sequential)
     assert pooled.optimal == sequential.optimal
+
+
+def test_shipped_names_say_how_each_policy_was_made():
+    """A shipped policy is called ``-dagger`` exactly when its training record names a
+    teacher, an initial policy or an imitation phase; a learned-alone name carries none.
+    The same file passed with --policy gets the same label."""
+    for name in evaluation.SHIPPED_POLICIES:
+        path = evaluation.shipped_policy_path(name)
+        training = json.loads(path.read_text())["training"]
+        taught = bool(training.get("imitation")) or bool(training["config"].get("run", {}).get("init_policy")) \
+            or bool(training["config"].get("imitation", {}).get("teacher"))
+        assert name.endswith(evaluation.IMITATION_MARK) == taught, name
+        assert evaluation.load_policy_controller(path).name == name

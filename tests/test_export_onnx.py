@@ -24,12 +24,12 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def sd3_onnx(tmp_path_factory):
     out = tmp_path_factory.mktemp("onnx") / "sd3.onnx"
-    assert main(["export-policy", "--format", "onnx", "--policy", "sd3", "--out", str(out)]) == 0
+    assert main(["export-policy", "--format", "onnx", "--policy", "sd3-dagger", "--out", str(out)]) == 0
     return out
 
 
 def test_onnx_matches_torch_on_10k_recorded_observations(sd3_onnx):
-    policy, model = load_policy(resolve_policy_path("sd3")), OnnxPolicy(sd3_onnx)
+    policy, model = load_policy(resolve_policy_path("sd3-dagger")), OnnxPolicy(sd3_onnx)
     obs = recorded_observations(policy, 10_000)
     assert obs.shape == (10_000, 24) and obs.dtype == np.float32
     assert len(np.unique(obs[:, 1])) > 5_000  # distinct states of real flights, not one repeated
@@ -41,7 +41,7 @@ def test_onnx_matches_torch_on_10k_recorded_observations(sd3_onnx):
 
 
 def test_control_output_is_the_action_in_engine_units_and_batches_are_free(sd3_onnx):
-    policy, model = load_policy(resolve_policy_path("sd3")), OnnxPolicy(sd3_onnx)
+    policy, model = load_policy(resolve_policy_path("sd3-dagger")), OnnxPolicy(sd3_onnx)
     obs = recorded_observations(policy, 64)
     out = model.run(obs)
     vehicle = LandingConfig().vehicle
@@ -101,7 +101,7 @@ def _c1_per_case(policy_or_model, policy_file, cases):
     return [evaluation.run_episode(controller, case).record for case in cases]
 
 
-def _landings(model_path, n, name="sd3"):
+def _landings(model_path, n, name="sd3-dagger"):
     policy_file = resolve_policy_path(name)
     cases = evaluation.evaluation_cases(n, seed=0)
     torch_records = _c1_per_case(load_policy(policy_file), policy_file, cases)
@@ -119,11 +119,11 @@ def test_onnxruntime_in_the_loop_lands_the_same_5_cases(sd3_onnx):
 
 # DDPG's case 51 is a knife edge: torch touches down at 2.0055 m/s (C1: < 2 m/s), the
 # onnxruntime flight forks ~1e-6 away and lands 4 steps earlier at 1.84 m/s
-KNIFE_EDGES = {"sd3": set(), "td3": set(), "ddpg": {51}}
+KNIFE_EDGES = {"sd3-dagger": set(), "td3-dagger": set(), "ddpg-dagger": {51}}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["sd3", "td3", "ddpg"])
+@pytest.mark.parametrize("name", ["sd3-dagger", "td3-dagger", "ddpg-dagger"])
 def test_onnxruntime_in_the_loop_gives_the_same_c1_on_100_cases(name, tmp_path):
     out = tmp_path / f"{name}.onnx"
     export_onnx(name, out)
@@ -138,17 +138,17 @@ def test_onnxruntime_in_the_loop_gives_the_same_c1_on_100_cases(name, tmp_path):
 
 
 def test_higher_critic_rule_is_baked_into_the_graph(tmp_path):
-    source = json.loads(resolve_policy_path("sd3").read_text())
+    source = json.loads(resolve_policy_path("sd3-dagger").read_text())
     source["action_selection"] = "higher_critic"
     # a policy file's weights live in its own folder: copy them beside the edited file
-    shutil.copyfile(resolve_policy_path("sd3").with_suffix(".safetensors"), tmp_path / "hc.safetensors")
+    shutil.copyfile(resolve_policy_path("sd3-dagger").with_suffix(".safetensors"), tmp_path / "hc.safetensors")
     source["weights"] = "hc.safetensors"
     (tmp_path / "hc.json").write_text(json.dumps(source))
     result = export_onnx(tmp_path / "hc.json", tmp_path / "hc.onnx")
     policy, model = load_policy(tmp_path / "hc.json"), OnnxPolicy(result["model"])
     obs = recorded_observations(policy, 2_000, seed=1)
     assert np.abs(model(obs) - policy(obs)).max() <= 1e-5
-    first = load_policy(resolve_policy_path("sd3"))
+    first = load_policy(resolve_policy_path("sd3-dagger"))
     assert np.abs(first(obs) - policy(obs)).max() > 1e-3  # the rule does change actions
 
 
@@ -168,7 +168,7 @@ def test_single_actor_policy_of_another_env_exports_without_engine_units(tmp_pat
 
 def test_export_is_deterministic(sd3_onnx, tmp_path):
     again = tmp_path / "again.onnx"
-    assert main(["export-policy", "--format", "onnx", "--policy", "sd3", "--out", str(again)]) == 0
+    assert main(["export-policy", "--format", "onnx", "--policy", "sd3-dagger", "--out", str(again)]) == 0
     assert again.read_bytes() == sd3_onnx.read_bytes()
 
 
@@ -177,27 +177,27 @@ def test_clear_errors_and_no_overwrite_without_force(sd3_onnx, tmp_path, capsys)
         assert main(["export-policy", *argv]) == 2
         return capsys.readouterr().err
 
-    assert "exists; pass --force" in error("--policy", "sd3", "--out", str(sd3_onnx))
-    assert "--opset must be an integer in [17, " in error("--policy", "sd3", "--out", str(tmp_path / "a.onnx"),
+    assert "exists; pass --force" in error("--policy", "sd3-dagger", "--out", str(sd3_onnx))
+    assert "--opset must be an integer in [17, " in error("--policy", "sd3-dagger", "--out", str(tmp_path / "a.onnx"),
                                                          "--opset", "13")
-    assert "must name a .onnx" in error("--format", "onnx", "--policy", "sd3", "--out", str(tmp_path / "a.json"))
+    assert "must name a .onnx" in error("--format", "onnx", "--policy", "sd3-dagger", "--out", str(tmp_path / "a.json"))
     assert "no such policy file" in error("--policy", "nope", "--out", str(tmp_path / "a.onnx"))
-    assert "--opset applies to --format onnx only" in error("--policy", "sd3", "--out", str(tmp_path / "a.json"),
+    assert "--opset applies to --format onnx only" in error("--policy", "sd3-dagger", "--out", str(tmp_path / "a.json"),
                                                             "--opset", "17")
     assert "does not exist" in error("--run-dir", str(tmp_path / "none"), "--out", str(tmp_path / "a.onnx"))
     assert not (tmp_path / "a.onnx").exists() and not (tmp_path / "a.json").exists()
     before = sd3_onnx.read_bytes()
-    assert main(["export-policy", "--policy", "sd3", "--out", str(sd3_onnx), "--force"]) == 0
+    assert main(["export-policy", "--policy", "sd3-dagger", "--out", str(sd3_onnx), "--force"]) == 0
     assert sd3_onnx.read_bytes() == before
 
 
 def test_safetensors_copy_of_a_policy_file(tmp_path, capsys):
     out = tmp_path / "mine.json"
-    assert main(["export-policy", "--policy", "td3", "--out", str(out)]) == 0
-    obs = recorded_observations(load_policy(resolve_policy_path("td3")), 32)
-    np.testing.assert_array_equal(load_policy(out)(obs), load_policy(resolve_policy_path("td3"))(obs))
+    assert main(["export-policy", "--policy", "td3-dagger", "--out", str(out)]) == 0
+    obs = recorded_observations(load_policy(resolve_policy_path("td3-dagger")), 32)
+    np.testing.assert_array_equal(load_policy(out)(obs), load_policy(resolve_policy_path("td3-dagger"))(obs))
     assert (tmp_path / "mine_progress.csv").exists()
-    assert main(["export-policy", "--policy", "td3", "--out", str(out)]) == 2
+    assert main(["export-policy", "--policy", "td3-dagger", "--out", str(out)]) == 2
     assert "exists; pass --force" in capsys.readouterr().err
 
 

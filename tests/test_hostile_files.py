@@ -188,7 +188,7 @@ def _no_flying(monkeypatch):
     monkeypatch.setattr(evaluation, "evaluate", fly)
 
 
-EVAL = ["evaluate", "--controller", "td3", "--episodes", "1", "--workers", "1", "--no-figures", "--quiet"]
+EVAL = ["evaluate", "--controller", "td3-dagger", "--episodes", "1", "--workers", "1", "--no-figures", "--quiet"]
 
 
 def test_evaluate_checks_out_before_flying(tmp_path, monkeypatch, capsys):
@@ -239,13 +239,13 @@ def test_a_failure_while_writing_keeps_the_old_set(tmp_path):
 # ---- item 4: shipped names and files --------------------------------------------------------------
 def test_a_shipped_name_never_labels_a_file_of_another_algorithm(tmp_path, monkeypatch):
     for suffix in ("json", "safetensors"):
-        shutil.copy(POLICIES / f"td3.{suffix}", tmp_path / f"sd3.{suffix}")
-    meta = json.loads((tmp_path / "sd3.json").read_text())
-    meta["weights"] = "sd3.safetensors"
-    (tmp_path / "sd3.json").write_text(json.dumps(meta))
+        shutil.copy(POLICIES / f"td3-dagger.{suffix}", tmp_path / f"sd3-dagger.{suffix}")
+    meta = json.loads((tmp_path / "sd3-dagger.json").read_text())
+    meta["weights"] = "sd3-dagger.safetensors"
+    (tmp_path / "sd3-dagger.json").write_text(json.dumps(meta))
     monkeypatch.setattr(evaluation, "shipped_policy_path", lambda name: tmp_path / f"{name}.json")
     with pytest.raises(ValueError, match="holds a td3 policy"):
-        evaluation.make_controller("sd3")
+        evaluation.make_controller("sd3-dagger")
 
 
 def test_export_never_overwrites_without_force(finished_run, tmp_path, capsys):
@@ -260,8 +260,8 @@ def test_export_never_overwrites_without_force(finished_run, tmp_path, capsys):
 def policy_copy(tmp_path, change=None, name="p"):
     folder = tmp_path / name
     folder.mkdir(exist_ok=True)
-    shutil.copy(POLICIES / "td3.safetensors", folder / "p.safetensors")
-    meta = json.loads((POLICIES / "td3.json").read_text())
+    shutil.copy(POLICIES / "td3-dagger.safetensors", folder / "p.safetensors")
+    meta = json.loads((POLICIES / "td3-dagger.json").read_text())
     meta["weights"] = "p.safetensors"
     if change:
         change(meta, folder)
@@ -290,7 +290,7 @@ def test_a_policy_cannot_choose_the_physics_it_is_scored_on(tmp_path, env_kwargs
         evaluation.load_policy_controller(path)
     assert difference in str(info.value)
     own = evaluation.load_policy_controller(path, policy_env=True)
-    assert own.policy_env and own.name == "td3+policy-env"
+    assert own.policy_env and own.name == "td3-dagger+policy-env"
     assert difference in "; ".join(own.env_differences)
 
 
@@ -303,8 +303,8 @@ def test_policy_env_is_named_in_every_table(tmp_path):
     result = evaluation.evaluate([scripted], evaluation.evaluation_cases(1, seed=7), seed=7,
                                  progress=False, optimal=[4000.0])
     table = evaluation.format_table(result)
-    assert "td3+policy-env" in table and "NOTE: td3+policy-env flew its policy file's own env" in table
-    assert result.controllers["td3+policy-env"]["policy_env"] is True
+    assert "td3-dagger+policy-env" in table and "NOTE: td3-dagger+policy-env flew its policy file's own env" in table
+    assert result.controllers["td3-dagger+policy-env"]["policy_env"] is True
 
 
 def _fifo(meta, folder):
@@ -313,12 +313,12 @@ def _fifo(meta, folder):
 
 
 def _outside(meta, folder):
-    shutil.copy(POLICIES / "td3.safetensors", folder.parent / "w.safetensors")
+    shutil.copy(POLICIES / "td3-dagger.safetensors", folder.parent / "w.safetensors")
     meta["weights"] = "../w.safetensors"
 
 
 def _link(meta, folder):
-    (folder / "link.safetensors").symlink_to(POLICIES / "td3.safetensors")
+    (folder / "link.safetensors").symlink_to(POLICIES / "td3-dagger.safetensors")
     meta["weights"] = "link.safetensors"
 
 

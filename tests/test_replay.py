@@ -16,7 +16,7 @@ TINY = ["--stride", "40", "--size", "240x160", "--fps", "5", "--quiet"]
 @pytest.fixture(scope="module")
 def results_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
-    result = evaluation.evaluate(["sd3"], evaluation.evaluation_cases(2, seed=0), seed=0, progress=False,
+    result = evaluation.evaluate(["sd3-dagger"], evaluation.evaluation_cases(2, seed=0), seed=0, progress=False,
                                  optimal=[np.nan, np.nan])
     evaluation.write_results(result, out)
     return out
@@ -48,9 +48,9 @@ def test_mp4_holds_the_last_frame_and_has_the_expected_size(results_dir, tmp_pat
     import imageio.v2 as imageio
 
     out = tmp_path / "landing.mp4"
-    assert main(["replay", "--results", str(results_dir), "--controller", "sd3", "--case", "0",
+    assert main(["replay", "--results", str(results_dir), "--controller", "sd3-dagger", "--case", "0",
                  "--out", str(out), "--hold", "1", *TINY]) == 0
-    flight = replay.flight_from_results(results_dir, 0, "sd3")
+    flight = replay.flight_from_results(results_dir, 0, "sd3-dagger")
     reader = imageio.get_reader(out, format="FFMPEG")
     try:
         frames = [reader.get_data(k) for k in range(reader.count_frames())]
@@ -67,7 +67,7 @@ def test_mp4_holds_the_last_frame_and_has_the_expected_size(results_dir, tmp_pat
 def test_flying_now_with_a_seed_draws_the_same_landing_as_the_results(results_dir, tmp_path):
     replayed, flown = tmp_path / "replayed.gif", tmp_path / "flown.gif"
     assert main(["replay", "--results", str(results_dir), "--case", "1", "--out", str(replayed), *TINY]) == 0
-    assert main(["replay", "--controller", "sd3", "--seed", "0", "--case", "1", "--out", str(flown), *TINY]) == 0
+    assert main(["replay", "--controller", "sd3-dagger", "--seed", "0", "--case", "1", "--out", str(flown), *TINY]) == 0
     assert flown.read_bytes() == replayed.read_bytes()
 
 
@@ -107,7 +107,7 @@ def test_bad_input_is_refused_before_any_work(results_dir, tmp_path, capsys):
     res = ["--results", str(results_dir)]
     assert "must end in .mp4 or .gif" in error(*res, "--out", str(tmp_path / "x.avi"))
     assert "--case must be an integer in [0, 1]" in error(*res, "--case", "2", "--out", out)
-    assert "allowed: sd3" in error(*res, "--controller", "gfold", "--out", out)
+    assert "allowed: sd3-dagger" in error(*res, "--controller", "gfold", "--out", out)
     assert "--seed applies when flying now" in error(*res, "--seed", "3", "--out", out)
     assert "--fps must be an integer in [1, 60]" in error(*res, "--fps", "0", "--out", out)
     assert "--stride must be an integer in [1, 100]" in error(*res, "--stride", "0", "--out", out)

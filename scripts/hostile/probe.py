@@ -271,9 +271,9 @@ for label, a in {"nan": np.full((2, 3), np.nan), "shape": np.zeros((3, 3)), "1-D
 def policy_dir(name, mutate=None, weights_bytes=None):
     d = ROOT / "policies" / name
     d.mkdir(parents=True, exist_ok=True)
-    meta = json.loads((SRC / "policies" / "td3.json").read_text())
+    meta = json.loads((SRC / "policies" / "td3-dagger.json").read_text())
     if weights_bytes is None:
-        shutil.copy(SRC / "policies" / "td3.safetensors", d / "p.safetensors")
+        shutil.copy(SRC / "policies" / "td3-dagger.safetensors", d / "p.safetensors")
     meta["weights"] = "p.safetensors"
     if mutate is not None:
         meta = mutate(meta, d)
@@ -318,7 +318,7 @@ def _fifo(meta, d):
 def _outside(meta, d):
     other = ROOT / "other"
     other.mkdir(exist_ok=True)
-    shutil.copy(SRC / "policies" / "td3.safetensors", other / "w.safetensors")
+    shutil.copy(SRC / "policies" / "td3-dagger.safetensors", other / "w.safetensors")
     meta["weights"] = "../../other/w.safetensors"
     return meta
 
@@ -326,7 +326,7 @@ def _outside(meta, d):
 def _symlink(meta, d):
     link = d / "link.safetensors"
     if not link.exists():
-        link.symlink_to(SRC / "policies" / "td3.safetensors")
+        link.symlink_to(SRC / "policies" / "td3-dagger.safetensors")
     meta["weights"] = "link.safetensors"
     return meta
 
@@ -377,7 +377,7 @@ for label, text in {"JSON list": "[1, 2]", "JSON null": "null", "not JSON": "{oo
 @probe("policy truncated safetensors")
 def _():
     def mutate(meta, d):
-        (d / "p.safetensors").write_bytes((SRC / "policies" / "td3.safetensors").read_bytes()[:1000])
+        (d / "p.safetensors").write_bytes((SRC / "policies" / "td3-dagger.safetensors").read_bytes()[:1000])
         return meta
     return evaluate_policy(policy_dir("truncated", mutate, weights_bytes=b""))
 
@@ -389,21 +389,21 @@ def _():
     d = ROOT / "fakeship"
     d.mkdir(exist_ok=True)
     for suffix in ("json", "safetensors"):
-        shutil.copy(SRC / "policies" / f"td3.{suffix}", d / f"sd3.{suffix}")
-    meta = json.loads((d / "sd3.json").read_text())
-    meta["weights"] = "sd3.safetensors"
-    (d / "sd3.json").write_text(json.dumps(meta))
+        shutil.copy(SRC / "policies" / f"td3-dagger.{suffix}", d / f"sd3-dagger.{suffix}")
+    meta = json.loads((d / "sd3-dagger.json").read_text())
+    meta["weights"] = "sd3-dagger.safetensors"
+    (d / "sd3-dagger.json").write_text(json.dumps(meta))
     original = evaluation.shipped_policy_path
     evaluation.shipped_policy_path = lambda name: d / f"{name}.json"
     try:
-        c = evaluation.make_controller("sd3")
+        c = evaluation.make_controller("sd3-dagger")
     finally:
         evaluation.shipped_policy_path = original
-    return ("wrong", "a TD3 file labelled sd3") if c.name == "sd3" else ("ok", c.name)
+    return ("wrong", "a TD3 file labelled sd3") if c.name == "sd3-dagger" else ("ok", c.name)
 
 
 # ------------------------------------------------------------------ evaluate CLI
-EVAL = ["evaluate", "--controller", "td3", "--episodes", "1", "--workers", "1", "--no-figures", "--quiet"]
+EVAL = ["evaluate", "--controller", "td3-dagger", "--episodes", "1", "--workers", "1", "--no-figures", "--quiet"]
 
 
 @probe("evaluate --out is a file")
@@ -464,7 +464,7 @@ for label, extra in {"--episodes 0": ["--episodes", "0"], "--episodes -5": ["--e
                      "--policy missing": ["--policy", "/nonexistent/p.json"],
                      "--training-runs missing": ["--training-runs", "/nonexistent"]}.items():
     def _eval_bad(extra=extra):
-        argv = ["evaluate", "--controller", "td3", "--episodes", "1", "--workers", "1", "--quiet",
+        argv = ["evaluate", "--controller", "td3-dagger", "--episodes", "1", "--workers", "1", "--quiet",
                 "--no-figures", "--out", ROOT / "evalbad", *extra]
         if "--training-runs" in extra:
             argv.remove("--no-figures")
@@ -680,11 +680,11 @@ def _():
 
 @probe("export-policy onto a shipped policy's path")
 def _():
-    target = SRC / "policies" / "sd3.json"
+    target = SRC / "policies" / "sd3-dagger.json"
     backup = {p: p.read_bytes() for p in (target, target.with_suffix(".safetensors"),
                                           SRC / "policies" / "sd3_progress.csv")}
     try:
-        rc, err = cli("export-policy", "--policy", "td3", "--out", target)
+        rc, err = cli("export-policy", "--policy", "td3-dagger", "--out", target)
         if rc == 2:
             return "clear", err.strip()[-150:]
         return "wrong", "shipped policy overwritten"
@@ -698,7 +698,7 @@ for label, argv in {"--out .txt": ["--run-dir", BASE, "--out", ROOT / "x.txt", "
                     "--run-dir missing": ["--run-dir", "/nonexistent", "--out", ROOT / "e1.json"],
                     "--policy missing": ["--policy", "/nonexistent.json", "--out", ROOT / "e2.json"],
                     "--format bogus": ["--run-dir", BASE, "--out", ROOT / "e3.json", "--format", "zip"],
-                    "--opset 5": ["--policy", "td3", "--out", ROOT / "e4.onnx", "--opset", "5"]}.items():
+                    "--opset 5": ["--policy", "td3-dagger", "--out", ROOT / "e4.onnx", "--opset", "5"]}.items():
     probe(f"export-policy {label}")(lambda argv=argv: cli_expect_error("export-policy", *argv))
 
 

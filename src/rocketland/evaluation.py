@@ -29,7 +29,10 @@ from rocketland.envs import ENV_ID, LandingConfig, LandingTask
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
 REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle",  # the paper's
                 "shaping", "tracking", "terminal", "attitude")  # optional, off by default
-SHIPPED_POLICIES = ("sd3", "td3", "ddpg", "ppo")
+# "ppo" learned alone; the "-dagger" files are imitation clones of the guidance baseline
+# (configs/imitation/), a named baseline, not learning alone
+SHIPPED_POLICIES = ("ppo", "sd3-dagger", "td3-dagger", "ddpg-dagger")
+IMITATION_MARK = "-dagger"  # suffix of a controller whose policy file records a teacher
 CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"
 MAX_EPISODES = 10_000  # cases per evaluation (100 take minutes; the trajectories stay in memory)
@@ -270,7 +273,7 @@ def load_policy_controller(path: str | Path, name: str | None = None,
                          f"{task.config.observation!r} observation ({task.obs_dim} numbers)")
     if policy.act_dim != 3:
         raise ValueError(f"policy file {path}: act_dim {policy.act_dim}, the rocket takes 3")
-    label = str(name or description.get("algo") or path.stem)
+    label = str(name or _default_label(description, path))
     own_env = bool(policy_env and differences)
     if own_env:
         label += POLICY_ENV_MARK  # in every table, file and figure legend
@@ -278,8 +281,18 @@ def load_policy_controller(path: str | Path, name: str | None = None,
                             policy_env=own_env, env_differences=differences)
 
 
+def _default_label(description: dict[str, Any], path: Path) -> str:
+    """A policy file's name in tables: its algorithm, marked ``-dagger`` where its training
+    record shows a teacher (an imitation clone is not an agent that learned alone)."""
+    label = str(description.get("algo") or path.stem)
+    training = description.get("training")
+    if isinstance(training, dict) and (training.get("imitation") or training.get("teacher")):
+        label += IMITATION_MARK
+    return label
+
+
 def make_controller(name: str) -> Controller:
-    """``"gfold"`` or a shipped policy name (``"sd3"``, ``"td3"``, ``"ddpg"``)."""
+    """``"gfold"`` or a shipped policy name (``"ppo"``, ``"sd3-dagger"``, ...)."""
     if name == "gfold":
         return GuidanceController()
     if name in SHIPPED_POLICIES:
@@ -287,9 +300,9 @@ def make_controller(name: str) -> Controller:
         if not path.exists():
             raise FileNotFoundError(
                 f"no shipped {name} policy in this installation ({path}); train one with "
-                f"`rocketland train --algo {name}` and pass --policy")
+                f"`rocketland train --algo {name.split('-')[0]}` and pass --policy")
         controller = load_policy_controller(path, name=name)
-        if controller.policy.algo != name:
+        if controller.policy.algo != name.split("-")[0]:
             raise ValueError(f"the shipped {name} policy file {path} holds a "
                              f"{controller.policy.algo} policy; reinstall the package's policies")
         return controller
@@ -673,7 +686,7 @@ def to_jsonable_result(result: EvaluationResult) -> dict[str, Any]:
 def format_table(result: EvaluationResult) -> str:
     """The results table printed by ``rocketland evaluate`` (ours beside the paper's)."""
     lines = []
-    header = (f"{'controller':<10} {'C1':>6} {'±5 m':>6} {'err m':>7} {'|mean| (x, z) m':>17} "
+    header = (f"{'controller':<12} {'C1':>6} {'±5 m':>6} {'err m':>7} {'|mean| (x, z) m':>17} "
               f"{'std (x, z) m':>15} {'worst (x, z) m':>16} {'vy m/s':>7} {'vh m/s':>7} "
               f"{'fuel kg':>8} {'x opt':>6}")
     lines.append(header)
@@ -681,14 +694,14 @@ def format_table(result: EvaluationResult) -> str:
     for name, entry in result.controllers.items():
         s = entry["summary"]
         lines.append(
-            f"{name:<10} {s['success_rate']:>6.0%} {s['success_5m_rate']:>6.0%} {s['landing_error_mean']:>7.2f} "
+            f"{name:<12} {s['success_rate']:>6.0%} {s['success_5m_rate']:>6.0%} {s['landing_error_mean']:>7.2f} "
             f"{_pair(s['landing_point_mean_abs']):>17} {_pair(s['landing_point_std']):>15} "
             f"{_pair(s['landing_point_worst']):>16} {s['vertical_speed_mean']:>7.2f} "
             f"{s['horizontal_speed_mean']:>7.2f} {s['propellant_median_kg']:>8.0f} "
             f"{s['propellant_ratio_median']:>6.3f}")
         paper = PAPER_RESULTS.get(name)
         if paper:
-            lines.append(f"{'  paper':<10} {'':>6} {'':>6} {'':>7} {_pair(paper['landing_mean_abs']):>17} "
+            lines.append(f"{'  paper':<12} {'':>6} {'':>6} {'':>7} {_pair(paper['landing_mean_abs']):>17} "
                          f"{_pair(paper['landing_std']):>15} {_pair(paper['landing_worst']):>16}   "
                          f"({paper['outcome']})")
     lines.append("")
@@ -699,7 +712,7 @@ def format_table(result: EvaluationResult) -> str:
         paper = PAPER_RESULTS.get(name)
         theirs = "/".join(f"{paper['reward_terms'][k]:.3f}" for k in ("fuel", "position", "velocity", "angle")) \
             if paper else "-"
-        lines.append(f"  {name:<8} ours {ours}   paper {theirs}")
+        lines.append(f"  {name:<12} ours {ours}   paper {theirs}")
     own = {name: e for name, e in result.controllers.items() if e.get("policy_env")}
     for name, entry in own.items():
         lines.append("")
@@ -763,24 +776,26 @@ RESULT_FILES = ("results.json", "results.csv", "trajectories.npz")
 FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
 
 
-def _is_result_entry(path: Path) -> bool:
-    return path.is_file() and (path.name in RESULT_FILES or path.suffix in FIGURE_SUFFIXES)
+def _is_result_entry(path: Path, extra: tuple[str, ...] = ()) -> bool:
+    return path.name in extra or (path.is_file() and (path.name in RESULT_FILES
+                                                      or path.suffix in FIGURE_SUFFIXES))
 
 
-def check_results_dir(out_dir: str | Path, force: bool = False) -> Path:
+def check_results_dir(out_dir: str | Path, force: bool = False, extra: tuple[str, ...] = ()) -> Path:
     """Check an output folder before any case is flown; returns it as an absolute path.
 
     It must be new, empty, or (with ``force``) an earlier evaluation's results folder (its
-    results files and figures only; it is then replaced as a whole, so no old figure stays
-    beside new results). Its parent folder must be writable. Anything else raises
-    ``ValueError`` naming the problem."""
+    results files and figures only, and the names in ``extra`` that a caller adds to the
+    set, e.g. the report's; it is then replaced as a whole, so no old figure stays beside
+    new results). Its parent folder must be writable. Anything else raises ``ValueError``
+    naming the problem."""
     out = Path(os.path.abspath(out_dir))
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out_dir} exists and is not a directory")
     if out.is_dir():
         entries = sorted(out.iterdir())
         if entries:
-            foreign = [p.name for p in entries if not _is_result_entry(p)]
+            foreign = [p.name for p in entries if not _is_result_entry(p, extra)]
             if foreign or not (out / "results.json").is_file():
                 shown = ", ".join(foreign[:5] or [p.name for p in entries[:5]])
                 raise ValueError(f"--out {out_dir} holds files that are not an evaluation's results "
@@ -811,14 +826,14 @@ def _exchange(a: Path, b: Path) -> bool:
 
 
 def write_result_set(result: EvaluationResult, out_dir: str | Path, figures: Any = None,
-                     force: bool = False) -> dict[str, Any]:
+                     force: bool = False, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """:func:`write_results` (and ``figures(folder) -> [paths]`` when given) into a temporary
     folder beside ``out_dir``, then moved into place in one step: a reader, or a kill at any
     moment, sees the old set or the new one, never a mix. An existing ``out_dir`` (allowed by
     :func:`check_results_dir`) is replaced whole. Returns the paths in their final place."""
     import shutil
 
-    out = check_results_dir(out_dir, force)
+    out = check_results_dir(out_dir, force, extra)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
     try:
         paths: dict[str, Any] = dict(write_results(result, tmp))

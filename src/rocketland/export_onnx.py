@@ -11,7 +11,7 @@ the action torch gives for it; ``examples/onnx_policy.py`` runs a model with onn
 numpy alone.
 
 >>> from rocketland.export_onnx import export_onnx, OnnxPolicy           # doctest: +SKIP
->>> export_onnx("src/rocketland/policies/sd3.json", "sd3.onnx")          # doctest: +SKIP
+>>> export_onnx("src/rocketland/policies/ppo.json", "ppo.onnx")          # doctest: +SKIP
 >>> OnnxPolicy("sd3.onnx")(obs)   # obs [N, 24] -> actions [N, 3]        # doctest: +SKIP
 
 Which policies: any single-actor policy (DDPG, TD3; a policy whose network is called
@@ -49,8 +49,8 @@ INPUT_NAME, OUTPUT_NAME, CONTROL_NAME = "obs", "action", "control"
 
 def resolve_policy_path(spec: str | Path) -> Path:
     """A policy file from ``spec``: a ``policy.json``, its ``.safetensors``, the run directory
-    holding ``policy.json``, or the name of a shipped policy (``sd3``, ``td3``, ``ddpg``,
-    ``sd3_seed1``, ...)."""
+    holding ``policy.json``, or the name of a shipped policy (``ppo``, ``sd3-dagger``,
+    ``td3-dagger``, ``ddpg-dagger``)."""
     path = Path(spec)
     if path.is_dir():
         path = path / "policy.json"

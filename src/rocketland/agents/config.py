@@ -451,8 +451,21 @@ def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConf
     return cfg
 
 
-def load_config(path: str | Path, algo: str | None = None) -> TrainConfig:
-    """Read a TOML config file; ``algo`` (from the command line) overrides ``agent.algo``."""
+def merge_tables(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``override`` on top of ``base``: tables merge key by key, any other value replaces."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_config_tables(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A TOML config as a dict, with its ``base = "other.toml"`` (a path relative to the file)
+    read first and this file's values merged on top, so a variant states only what it
+    changes."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
@@ -461,7 +474,25 @@ def load_config(path: str | Path, algo: str | None = None) -> TrainConfig:
         raise
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from exc
-    return config_from_dict(data, algo)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"{path}: base must be the path of another TOML config, got {base!r}")
+    base_path = (path.parent / base).resolve()
+    chain = (*_chain, path.resolve())
+    if base_path in chain:
+        raise ValueError(f"{path}: base = {base!r} makes a cycle: "
+                         + " -> ".join(str(p) for p in (*chain, base_path)))
+    if not base_path.is_file():
+        raise ValueError(f"{path}: base = {base!r}: no such file {base_path}")
+    return merge_tables(read_config_tables(base_path, chain), data)
+
+
+def load_config(path: str | Path, algo: str | None = None) -> TrainConfig:
+    """Read a TOML config file (and its ``base`` chain); ``algo`` (from the command line)
+    overrides ``agent.algo``."""
+    return config_from_dict(read_config_tables(path), algo)
 
 
 def field_docs(cls: type) -> list[tuple[str, Any, str, str]]:

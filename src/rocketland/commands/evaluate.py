@@ -106,7 +106,7 @@ def _training_logs(run_dirs) -> dict[str, list[Path]]:
 
 def _shipped_files(pattern: str) -> dict[str, list[Path]]:
     """Files of the shipped policies' folder matching ``pattern``, by algorithm (the name's
-    first part: ``sd3_seed1_progress.csv`` -> sd3)."""
+    first part: ``sd3-dagger_seed1_progress.csv`` -> sd3-dagger)."""
     from importlib import resources
 
     root = Path(str(resources.files("rocketland") / "policies"))
