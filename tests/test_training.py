@@ -209,12 +209,15 @@ def test_export_policy_from_a_checkpoint_matches_the_final_policy_and_records_tr
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_evaluation_during_training_drops_the_start_curriculum():
+def test_evaluation_during_training_drops_the_training_start_states():
+    """As ``rocketland evaluate`` does (evaluation.TRAINING_ONLY_KEYS): periodic evaluations fly
+    Table-2 starts, whatever curriculum or wider box the training starts came from."""
+    from rocketland.evaluation import TRAINING_ONLY_KEYS
     from rocketland.training import evaluation_env_kwargs
 
-    kwargs = {"observation": "paper", "initial": {"low_start_fraction": 0.5, "vy": -200.0}}
-    assert evaluation_env_kwargs(kwargs) == {"observation": "paper",
-                                             "initial": {"low_start_fraction": 0.0, "vy": -200.0}}
+    assert "initial" in TRAINING_ONLY_KEYS
+    kwargs = {"observation": "paper", "initial": {"low_start_fraction": 0.5, "x_range": [-600.0, 600.0]}}
+    assert evaluation_env_kwargs(kwargs) == {"observation": "paper"}
     assert kwargs["initial"]["low_start_fraction"] == 0.5  # not modified in place
     assert evaluation_env_kwargs({"observation": "paper"}) == {"observation": "paper"}
 

@@ -78,12 +78,10 @@ def make_vector_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any]) -> g
 
 
 def evaluation_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The training env's kwargs without a start-state curriculum: evaluations during training
-    fly the task's own start distribution (for the rocket, Table 2)."""
-    initial = env_kwargs.get("initial")
-    if not isinstance(initial, dict) or "low_start_fraction" not in initial:
-        return env_kwargs
-    return {**env_kwargs, "initial": {**initial, "low_start_fraction": 0.0}}
+    """The training env's kwargs without its start states (a curriculum, a wider box):
+    evaluations during training fly the task's own start distribution (for the rocket,
+    Table 2)."""
+    return {k: v for k, v in env_kwargs.items() if k != "initial"}
 
 
 def resolve_device(name: str) -> torch.device:
