@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rocketland.envs.disturbances import Disturbances
 from rocketland.physics import AeroParams, ForceModel, LaunchSite, VehicleParams
 from rocketland.physics.validation import require_fields, require_in_range
 
@@ -125,6 +126,20 @@ class InitialStateRanges:
                   self.pitch_range_deg, self.yaw_range_deg)
         return np.array([r[0] for r in ranges]), np.array([r[1] for r in ranges])
 
+    RANDOMISED = ("x_range", "z_range", "vx_range", "vz_range", "pitch_range_deg", "yaw_range_deg")
+
+    def widened(self, scale: float) -> InitialStateRanges:
+        """These ranges with the six randomised ones widened about their centres by ``scale``
+        (the robustness scenario "initial"); a box beyond the start bounds is refused."""
+        if scale == 1.0:
+            return self
+        changes = {}
+        for name in self.RANDOMISED:
+            low, high = getattr(self, name)
+            centre, half = 0.5 * (low + high), 0.5 * (high - low)
+            changes[name] = (centre - scale * half, centre + scale * half)
+        return dataclasses.replace(self, **changes)
+
 
 def _pair(owner: str, name: str, value) -> tuple:
     """``value`` as a (low, high) pair, or a ValueError naming the field."""
@@ -172,7 +187,7 @@ class FailureLimits:
             (terminated with R_fail, end reason "flight_time_limit"). Off (inf) by default:
             the paper has no such rule and the registration's time limit truncates instead.
             A finite value removes the bootstrapped value of loitering, which a learner
-            otherwise finds before it finds a landing (docs/training-notes.md).
+            otherwise finds before it finds a landing (docs/results.md).
     """
 
     max_tilt_deg: float = 45.0
@@ -264,7 +279,7 @@ class RewardParams:
     shaping_touchdown_speed: float = 1.0  # m/s, descent speed the field asks for at the pad
     shaping_gamma: float = 0.99  # discount of the potential difference (the agents' gamma)
     # -- optional velocity-field tracking and graded terminal terms, NOT in the paper (off by
-    #    default; the training configs switch them on, docs/training-notes.md) --
+    #    default; the training configs switch them on, docs/results.md) --
     tracking: float = 0.0  # per (m/s of |v - v_track(r)|) per step, paid as a penalty
     tracking_deceleration: float = 9.0  # m/s^2, a of the vertical profile v^2 = v_td^2 + 2 a y
     tracking_touchdown_speed: float = 1.0  # m/s, v_td: descent speed the field asks at the pad
@@ -362,6 +377,9 @@ class LandingConfig:
         vehicle, forces, aero, site: the physics (see :mod:`rocketland.physics`).
         initial: Table 2 ranges. success: C1. failure: early-termination limits.
         reward: reward constants.
+        disturbances: wind, engine, vehicle, navigation and actuator errors, a wider start
+            box, and domain randomisation over the named scenarios; all off by default
+            (:mod:`rocketland.envs.disturbances`, ``docs/robustness.md``).
     """
 
     observation: str = "extended"
@@ -376,8 +394,22 @@ class LandingConfig:
     success: SuccessCriteria = field(default_factory=SuccessCriteria)
     failure: FailureLimits = field(default_factory=FailureLimits)
     reward: RewardParams = field(default_factory=RewardParams)
+    disturbances: Disturbances = field(default_factory=Disturbances)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.disturbances, Disturbances):
+            raise ValueError("disturbances must be a Disturbances or a dict of its fields")
+        scales = {self.disturbances.initial_box_scale}
+        if "initial" in self.disturbances.randomize.scenarios:
+            from rocketland.envs.disturbances import LEVELS, scenario_disturbances
+
+            scales |= {scenario_disturbances("initial", k).initial_box_scale for k in LEVELS}
+        for scale in sorted(scales):
+            try:
+                self.initial.widened(scale)
+            except ValueError as exc:
+                raise ValueError(f"disturbances.initial_box_scale = {scale!r} widens the start box "
+                                 f"beyond its bounds: {exc}") from exc
         if self.observation not in OBSERVATION_MODES:
             raise ValueError(
                 f"observation must be one of {OBSERVATION_MODES}, got {self.observation!r}")

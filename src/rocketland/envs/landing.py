@@ -10,6 +10,7 @@ from gymnasium import spaces
 
 from rocketland.envs import fast_single
 from rocketland.envs.config import LandingConfig
+from rocketland.envs.disturbances import DisturbanceBatch
 from rocketland.envs.task import ACTION_DIM, END_REASONS, LandingTask, validate_actions
 
 
@@ -76,6 +77,12 @@ class RocketLandingEnv(gym.Env):
 
     Every step's ``info["state"]`` reports the true state under the ``initial_state`` keys.
 
+    ``disturbances={...}`` switches on wind, engine, vehicle, navigation and actuator errors, a
+    wider start box, or domain randomisation (:mod:`rocketland.envs.disturbances`; all off by
+    default). With any of them on, ``info["estimate"]`` is the state as a controller sees it
+    (navigation errors added, the nominal model's mass), the observation is built from it,
+    and every step runs through the batched task.
+
     A step on which the episode goes on is one compiled call (:mod:`rocketland.envs.fast_single`);
     the step that ends it runs through the batched :class:`~rocketland.envs.task.LandingTask`
     the vector env uses. Transitions equal the vector env's (tested bit for bit).
@@ -98,7 +105,9 @@ class RocketLandingEnv(gym.Env):
         self._constants = fast_single.pack_constants(self.config, float(bound))
         # the compiled step knows the extended and paper observations; "field" steps go
         # through the task (same transitions, slower)
-        self._fast = self.config.observation != "field"
+        self._fast = self.config.observation != "field" and not self.config.disturbances.on
+        self._dist = (DisturbanceBatch(self.config, 1, self._params)
+                      if self.config.disturbances.on else None)
         self._state: np.ndarray | None = None  # (1, 14)
         self._ended = ""  # end reason once the episode has terminated
         self._prev_action = np.zeros((1, ACTION_DIM))
@@ -120,10 +129,12 @@ class RocketLandingEnv(gym.Env):
         unknown = set(options) - {"initial_state"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['initial_state']")
+        # the episode's disturbances are drawn first, as in the vector env
+        scale = 1.0 if self._dist is None else self._dist.begin(0, self.np_random)
         if "initial_state" in options:
             state = self.task.state_from_dict(options["initial_state"])
         else:
-            state = self.task.sample_initial_state(self.np_random)
+            state = self.task.sample_start(self.np_random, scale)[0]
         self._state = state[None, :]
         self._start_mass = float(state[13])
         self._prev_action = np.zeros((1, ACTION_DIM))
@@ -131,7 +142,7 @@ class RocketLandingEnv(gym.Env):
         self._ended = ""
         self._track = [state[0:3].copy()]
         if not self._fast:
-            return self.task.observe(self._state, self._prev_action)[0], self._info()
+            return self._observe(self._state)[0], self._info()
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
         euler_deg = np.empty(3)
         fast_single.observe_reset(state, self._constants, obs, euler_deg)
@@ -177,13 +188,14 @@ class RocketLandingEnv(gym.Env):
         """The step through the batched task (touchdown or another end of the episode)."""
         a = a[None, :]
         mass_before = self._state[0, 13]
-        nxt, reward, terms, terminated, outcome = self.task.step(self._state, a, np.array([self._steps]))
+        nxt, reward, terms, terminated, outcome = self.task.step(self._state, a, np.array([self._steps]),
+                                                                 self._dist)
         self._state = nxt
         self._prev_action = np.clip(a, -1.0, 1.0)
         self._steps += 1
         self._track.append(nxt[0, 0:3].copy())
         self._last_thrust = self.config.vehicle.action_to_control(self._prev_action[0])
-        obs = self.task.observe(nxt, self._prev_action, outcome["euler"])[0]
+        obs = self._observe(nxt, outcome["euler"])[0]
         info = self._info()
         info["reward_terms"] = {k: float(v[0]) for k, v in terms.items()}
         info["propellant_used_step"] = float(mass_before - nxt[0, 13])
@@ -201,12 +213,28 @@ class RocketLandingEnv(gym.Env):
                 "time": self._steps * self.config.dt,
                 "propellant_used": float(self._start_mass - state[13])}
 
+    def _observe(self, states: np.ndarray, euler: np.ndarray | None = None) -> np.ndarray:
+        """Observation (1, obs_dim): with navigation errors on, of what the sensors report."""
+        if self._dist is not None and "navigation" in self._dist.models:
+            return self.task.observe(self._dist.estimate(states, np.array([self._steps])), self._prev_action)
+        return self.task.observe(states, self._prev_action, euler)
+
     def _info(self) -> dict:
-        s = self.task.state_dict(self._state)
+        info = self._state_info(self._state)
+        out = {"state": info, "time": self._steps * self.config.dt,
+               "propellant_used": float(self._start_mass - self._state[0, 13])}
+        if self._dist is not None:
+            # the true mass in "state"; the controllers' view (the nominal model's mass and
+            # the navigation errors) in "estimate"
+            info["mass"] = float(self._dist.true_mass(self._state)[0])
+            out["estimate"] = self._state_info(self._dist.estimate(self._state, np.array([self._steps])))
+        return out
+
+    def _state_info(self, states: np.ndarray) -> dict:
+        s = self.task.state_dict(states)
         info = {key: value[0] for key, value in s.items()}
         info["mass"] = float(info["mass"])
-        return {"state": info, "time": self._steps * self.config.dt,
-                "propellant_used": float(self._start_mass - self._state[0, 13])}
+        return info
 
     def _episode_outcome(self, outcome) -> dict:
         st = self._state[0]

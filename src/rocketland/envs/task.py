@@ -101,9 +101,14 @@ class LandingTask:
         only with ``low_start_fraction > 0``: the coin, height and speed factor of a low start)."""
         return self.sample_start(rng)[0]
 
-    def sample_start(self, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
-        """:meth:`sample_initial_state` and whether it is a curriculum (low) start."""
-        x, z, vx, vz, phi, psi = rng.uniform(self._lows, self._highs)
+    def sample_start(self, rng: np.random.Generator, box_scale: float = 1.0) -> tuple[np.ndarray, bool]:
+        """:meth:`sample_initial_state` and whether it is a curriculum (low) start;
+        ``box_scale`` widens the six ranges about their centres (the "initial" disturbance)."""
+        lows, highs = self._lows, self._highs
+        if box_scale != 1.0:
+            centre, half = 0.5 * (lows + highs), 0.5 * (highs - lows)
+            lows, highs = centre - box_scale * half, centre + box_scale * half
+        x, z, vx, vz, phi, psi = rng.uniform(lows, highs)
         init = self.config.initial
         y, vy = init.altitude, init.vy
         low = bool(init.low_start_fraction > 0.0 and rng.uniform() < init.low_start_fraction)
@@ -221,9 +226,12 @@ class LandingTask:
         ], axis=1)
 
     # -- dynamics + reward + termination ---------------------------------------------------------------
-    def step(self, states: np.ndarray, actions: np.ndarray, steps_done: np.ndarray | None = None):
+    def step(self, states: np.ndarray, actions: np.ndarray, steps_done: np.ndarray | None = None,
+             disturbances=None):
         """Advance N rockets one control period; ``steps_done`` counts the periods already
-        flown in each episode (for ``FailureLimits.max_flight_time``).
+        flown in each episode (for ``FailureLimits.max_flight_time``, and the disturbances'
+        noise). ``disturbances``: a :class:`~rocketland.envs.disturbances.DisturbanceBatch`
+        for these rockets, or None (none: the nominal task).
 
         Returns ``(next_states, reward, terms, terminated, outcome)``; ``terms`` maps each
         reward component to an (N,) array (they sum to ``reward``); ``outcome`` holds
@@ -236,7 +244,14 @@ class LandingTask:
         actions = np.clip(actions, -1.0, 1.0)
         controls = np.ascontiguousarray(cfg.vehicle.action_to_control(actions))
         nxt = np.empty_like(states)
-        self.model.step_unchecked(states, controls, cfg.dt, cfg.substeps, nxt)
+        params = None
+        if disturbances is not None:
+            controls = disturbances.controls(controls, steps_done)
+            params = disturbances.step_params(states, steps_done)
+        if params is None:
+            self.model.step_unchecked(states, controls, cfg.dt, cfg.substeps, nxt)
+        else:
+            self.model.step_rows_unchecked(states, controls, cfg.dt, cfg.substeps, params, nxt)
         # a diverged step keeps the last finite state; the episode ends "non_finite_state"
         bad = diverged(nxt)
         burn_fraction = np.ones(n)
@@ -247,7 +262,8 @@ class LandingTask:
         touchdown = (nxt[:, 1] <= 0.0) & ~bad
         if np.any(touchdown):
             idx = np.flatnonzero(touchdown)
-            nxt[idx], burn_fraction[idx] = self._touchdown_states(states[idx], nxt[idx], controls[idx])
+            nxt[idx], burn_fraction[idx] = self._touchdown_states(
+                states[idx], nxt[idx], controls[idx], None if params is None else params[idx])
 
         euler = quat_to_euler(nxt[:, 6:10])
         euler_deg = np.degrees(euler)
@@ -285,7 +301,7 @@ class LandingTask:
                    "burn_fraction": burn_fraction, "euler": euler}
         return nxt, reward, terms, terminated, outcome
 
-    def _touchdown_states(self, before, after, controls):
+    def _touchdown_states(self, before, after, controls, params=None):
         """Locate the y = 0 crossing inside the step and integrate exactly to it.
 
         A cubic Hermite fit of y(t) through both ends (values and vertical speeds) gives the
@@ -304,17 +320,21 @@ class LandingTask:
             hi = np.where(above, hi, s)
         s = 0.5 * (lo + hi)
         for _ in range(2):
-            state = self._partial_step(before, controls, s * dt)
+            state = self._partial_step(before, controls, s * dt, params)
             vy = np.minimum(state[:, 4], -1e-6)
             s = np.clip(s - state[:, 1] / (vy * dt), 1e-9, 1.0)
-        state = self._partial_step(before, controls, s * dt)
+        state = self._partial_step(before, controls, s * dt, params)
         return state, s
 
-    def _partial_step(self, states, controls, durations):
+    def _partial_step(self, states, controls, durations, params=None):
         out = np.empty_like(states)
         for i in range(states.shape[0]):  # touchdowns are rare: one call per touching rocket
-            self.model.step_unchecked(states[i:i + 1], controls[i:i + 1], float(durations[i]),
-                                      self.config.substeps, out[i:i + 1])
+            if params is None:
+                self.model.step_unchecked(states[i:i + 1], controls[i:i + 1], float(durations[i]),
+                                          self.config.substeps, out[i:i + 1])
+            else:
+                self.model.step_rows_unchecked(states[i:i + 1], controls[i:i + 1], float(durations[i]),
+                                               self.config.substeps, params[i:i + 1], out[i:i + 1])
         return out
 
     def _judge_landing(self, states, euler_deg):

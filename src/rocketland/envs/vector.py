@@ -11,6 +11,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from rocketland.envs.config import LandingConfig
+from rocketland.envs.disturbances import DisturbanceBatch
 from rocketland.envs.task import ACTION_DIM, END_REASONS, LandingTask, validate_actions
 
 
@@ -43,6 +44,9 @@ class RocketLandingVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        # disturbance models (config.disturbances), None when all are off
+        self._dist = (DisturbanceBatch(self.config, self.num_envs, self.task.model.params)
+                      if self.config.disturbances.on else None)
         if seed is not None:
             self._seed(seed)
         n = self.num_envs
@@ -70,10 +74,17 @@ class RocketLandingVectorEnv(VectorEnv):
         for i in range(self.num_envs):
             self._reset_one(i)
         self._needs_reset = False
-        return self.task.observe(self._states, self._prev), {}
+        return self._observe(self._states), {}
+
+    def _observe(self, states: np.ndarray, euler: np.ndarray | None = None) -> np.ndarray:
+        """Observations of ``states``: with navigation errors on, of what the sensors report."""
+        if self._dist is not None and "navigation" in self._dist.models:
+            return self.task.observe(self._dist.estimate(states, self._steps), self._prev)
+        return self.task.observe(states, self._prev, euler)
 
     def _reset_one(self, i: int) -> None:
-        self._states[i], self._low_start[i] = self.task.sample_start(self._rngs[i])
+        scale = 1.0 if self._dist is None else self._dist.begin(i, self._rngs[i])
+        self._states[i], self._low_start[i] = self.task.sample_start(self._rngs[i], scale)
         self._prev[i] = 0.0
         self._steps[i] = 0
         self._returns[i] = 0.0
@@ -83,14 +94,14 @@ class RocketLandingVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         a = validate_actions(actions, self.num_envs)
         start_mass = self.config.initial.mass
-        nxt, reward, terms, terminated, outcome = self.task.step(self._states, a, self._steps)
+        nxt, reward, terms, terminated, outcome = self.task.step(self._states, a, self._steps, self._dist)
         self._states = nxt
         self._prev = np.clip(a, -1.0, 1.0)
         self._steps += 1
         self._returns += reward
         # as gymnasium's TimeLimit: truncated can be set together with terminated
         truncated = self._steps >= self.config.max_episode_steps
-        obs = self.task.observe(nxt, self._prev, outcome["euler"])
+        obs = self._observe(nxt, outcome["euler"])
         done = terminated | truncated
         reasons = outcome["end_reason"].copy()
         reasons[truncated & ~terminated] = END_REASONS.index("time_limit")
@@ -112,7 +123,7 @@ class RocketLandingVectorEnv(VectorEnv):
             info["_final_obs"] = done.copy()
             for i in np.flatnonzero(done):
                 self._reset_one(int(i))
-            obs = self.task.observe(self._states, self._prev)
+            obs = self._observe(self._states)
         return obs, reward.astype(np.float64), terminated, truncated, info
 
     @property

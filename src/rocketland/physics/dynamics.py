@@ -142,6 +142,7 @@ class RocketModel:
         p[kernels.P_NOZZLE_ARM] = self.vehicle.nozzle_arm
         p[kernels.P_CA0] = self.aero.axial_coefficient_0
         p[kernels.P_MACH_LIMIT] = self.aero.mach_limit
+        p[kernels.P_INERTIA_SCALE] = 1.0  # wind and mass offset stay 0 (no disturbance)
         return p
 
     @property
@@ -208,6 +209,14 @@ class RocketModel:
         kernel = (kernels.rk4_batch_parallel if x.shape[0] >= PARALLEL_THRESHOLD
                   else kernels.rk4_batch_serial)
         kernel(x, u, dt, substeps, self._params, out)
+
+    def step_rows_unchecked(self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int,
+                            params: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`step_unchecked` with one parameter row per rocket (``params`` (N, P_SIZE),
+        from :attr:`params` with disturbance slots set; see :mod:`.kernels`)."""
+        kernel = (kernels.rk4_rows_parallel if x.shape[0] >= PARALLEL_THRESHOLD
+                  else kernels.rk4_rows_serial)
+        kernel(x, u, dt, substeps, params, out)
 
     def gravity(self, position) -> np.ndarray:
         """Gravitational acceleration (launch frame) at launch-frame position(s) r (pad-relative)."""

@@ -50,7 +50,12 @@ P_DRY_MASS = 21
 P_NOZZLE_ARM = 22  # distance from centre of mass to the nozzle, along +x_b
 P_CA0 = 23
 P_MACH_LIMIT = 24
-P_SIZE = 25
+# disturbance slots (rocketland.physics.disturbances): zero wind, zero mass offset and unit
+# inertia scale leave every result bit for bit what it is without them
+P_WIND = 25  # 3 slots: wind velocity in the launch frame [m/s]; the air moves at v_wind
+P_MASS_OFFSET = 28  # kg the true mass exceeds the state's (book) mass: a dry-mass error
+P_INERTIA_SCALE = 29  # factor on the cylinder inertia: an inertia error
+P_SIZE = 30
 
 GRAVITY_UNIFORM = 0
 GRAVITY_POINT_MASS = 1
@@ -182,6 +187,12 @@ def derivative(x, tb, thrust, p, dx):
     ``x``: state (14,); ``tb``: thrust vector in body axes (3,) for the step; ``thrust``: its
     magnitude; writes ``dx`` (14,).
 
+    The state's mass ``x[13]`` is the book mass (dry mass plus propellant, what the engine
+    burns down to ``P_DRY_MASS``); the rocket's true mass is ``x[13] + p[P_MASS_OFFSET]``
+    (a dry-mass error, 0 by default), its inertia the cylinder's at that mass times
+    ``p[P_INERTIA_SCALE]`` (1 by default). The aerodynamics see the air-relative velocity
+    ``v - p[P_WIND:P_WIND+3]`` (zero wind by default).
+
     - ``r' = v``
     - ``v' = (T + D)/m + g(R0 + r) - w x (w x (R0 + r)) - 2 w x v`` (launch frame rotating with
       Earth at w; paper section 2.1, SPEC section 2)
@@ -191,10 +202,11 @@ def derivative(x, tb, thrust, p, dx):
     - ``m' = -|T| / (Isp g0)``
     Once the mass reaches the dry mass the engine has no propellant: thrust and flow are zero.
     """
-    m = x[13]
+    m_book = x[13]
+    m = m_book + p[P_MASS_OFFSET]
     tbx, tby, tbz = tb[0], tb[1], tb[2]
     mass_flow = thrust / p[P_EXHAUST_VELOCITY]
-    if m <= p[P_DRY_MASS]:
+    if m_book <= p[P_DRY_MASS]:
         tbx = 0.0
         tby = 0.0
         tbz = 0.0
@@ -215,10 +227,14 @@ def derivative(x, tb, thrust, p, dx):
     vx, vy, vz = x[3], x[4], x[5]
     fbx, fby, fbz = tbx, tby, tbz
     if p[P_DRAG] != 0.0:
-        # air-relative velocity in body axes: the atmosphere co-rotates with Earth, so it is v
-        vbx = r00 * vx + r10 * vy + r20 * vz
-        vby = r01 * vx + r11 * vy + r21 * vz
-        vbz = r02 * vx + r12 * vy + r22 * vz
+        # air-relative velocity in body axes: the atmosphere co-rotates with Earth, so it is
+        # v less the wind
+        ux = vx - p[P_WIND]
+        uy = vy - p[P_WIND + 1]
+        uz = vz - p[P_WIND + 2]
+        vbx = r00 * ux + r10 * uy + r20 * uz
+        vby = r01 * ux + r11 * uy + r21 * uz
+        vbz = r02 * ux + r12 * uy + r22 * uz
         dbx, dby, dbz = aero_force_body(vbx, vby, vbz, x[1], p)
         fbx += dbx
         fby += dby
@@ -262,8 +278,8 @@ def derivative(x, tb, thrust, p, dx):
 
     radius = p[P_RADIUS]
     length = p[P_LENGTH]
-    i_axial = 0.5 * m * radius * radius
-    i_trans = m * (3.0 * radius * radius + length * length) / 12.0
+    i_axial = 0.5 * m * radius * radius * p[P_INERTIA_SCALE]
+    i_trans = m * (3.0 * radius * radius + length * length) / 12.0 * p[P_INERTIA_SCALE]
     arm = p[P_NOZZLE_ARM]
     # r_n x T_b with r_n = [arm, 0, 0]
     mx = 0.0
@@ -330,6 +346,21 @@ def rk4_batch_parallel(states, controls, dt, substeps, p, out):
     """:func:`rk4_step` for N rockets on Numba's thread pool (same arithmetic per rocket)."""
     for i in prange(states.shape[0]):
         rk4_step(states[i], controls[i], dt, substeps, p, out[i])
+
+
+@njit(cache=True)
+def rk4_rows_serial(states, controls, dt, substeps, params, out):
+    """:func:`rk4_step` for N rockets, rocket i with its own parameter row ``params[i]``
+    (N, P_SIZE): per-rocket wind, mass, Isp and inertia errors."""
+    for i in range(states.shape[0]):
+        rk4_step(states[i], controls[i], dt, substeps, params[i], out[i])
+
+
+@njit(cache=True, parallel=True)
+def rk4_rows_parallel(states, controls, dt, substeps, params, out):
+    """:func:`rk4_rows_serial` on Numba's thread pool."""
+    for i in prange(states.shape[0]):
+        rk4_step(states[i], controls[i], dt, substeps, params[i], out[i])
 
 
 @njit(cache=True)
