@@ -1,6 +1,6 @@
 """Learning from the guidance baseline: DAgger before RL, a cloning term during it.
 
-Why (docs/training-notes.md): four sessions of reward design left the RL agents unable to
+Why (docs/results.md): reward design alone left the off-policy RL agents unable to
 land under C1 from scratch (the last ~100 m of the horizontal approach), while the classical
 controller of :mod:`rocketland.guidance` lands every case. With ``[imitation] teacher =
 "gfold"`` a run therefore starts from that controller:
