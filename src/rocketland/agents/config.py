@@ -98,7 +98,7 @@ class AgentConfig:
         lo=1, hi=4096)
     actor_hidden_sizes: tuple[int, ...] = _f(
         (), "widths of the actors' hidden layers; empty = hidden_sizes; when set, "
-        "hidden_sizes apply to the critics only. A cloned actor fits the teacher better wider (session 6, 109k labels, "
+        "hidden_sizes apply to the critics only. A cloned actor fits the teacher better wider (109k labels, "
         "30k cosine steps: held-out fit error 0.097 at 2x128, 0.078 at 2x256, 0.059 at 3x256) "
         "while the critics, SD3's cost, stay narrow",
         lo=1, hi=4096)
@@ -123,7 +123,7 @@ class AgentConfig:
         "higher_critic", "SD3: how the deterministic policy (and the noisy behaviour policy in "
         "training) picks its action: 'higher_critic' = the authors' rule, each actor proposes and "
         "the proposal its own critic values higher is kept, per state; 'first_actor' = actor 1 "
-        "alone (both pairs still train as SD3). Measured (session 7, the same cloned pair, 100 "
+        "alone (both pairs still train as SD3). Measured (the same cloned pair, 100 "
         "cases x 2 seeds): 'higher_critic' 182/200 C1, 'first_actor' 196/200: switching actors "
         "state by state flies a mixture neither actor was taught on (DAgger flies actor 1)",
         choices=SD3_ACTION_SELECTIONS)
@@ -254,18 +254,18 @@ class ImitationConfig:
                       "baseline of rocketland.guidance", choices=TEACHERS)
     teacher_touchdown_speed: float = _f(
         1.0, "vertical speed (m/s) the teacher aims for at touchdown, the controller's default; "
-        "measured (session 5, 100 cases): a clone of the 1.0 m/s teacher landed 76 % under C1, "
+        "measured (100 cases): a clone of the 1.0 m/s teacher landed 76 % under C1, "
         "one of a 0.5 m/s teacher 26 % (more of its touchdowns above C1's 2 m/s)",
         lo=0.1, hi=2.0)
     teacher_thrust_reserve: float = _f(
         0.05, "the teacher's planner plans with Tmax (1 - reserve), the controller's default "
         "0.05 (guidance ControllerSettings.thrust_reserve); a larger reserve starts the final "
-        "burn earlier, leaving a learner that ignites late the margin to brake (session 6: the "
-        "shipped SD3 policy's crashes all start that burn too low)", lo=0.0, hi=0.5)
+        "burn earlier, leaving a learner that ignites late the margin to brake (the crashes of "
+        "an SD3 clone of the 0.05 teacher all start that burn too low)", lo=0.0, hi=0.5)
     teacher_episodes: int = _f(60, "landings flown by the teacher first (~1.6 s each on one "
                                "core; 60 give ~15k labelled steps)", lo=1, hi=100_000)
     dagger_rounds: int = _f(6, "rounds in which the learner flies and the teacher labels; "
-                            "measured (session 5; the session-7 shipped runs use 12): the learner's own "
+                            "measured (8 rounds; the shipped recipes use 12): the learner's own "
                             "landings met C1 in 0-8 % of rounds 1-2 and 65-88 % from round 5 on",
                             lo=0, hi=1000)
     dagger_episodes: int = _f(40, "landings flown by the learner per DAgger round", lo=1,
@@ -280,7 +280,7 @@ class ImitationConfig:
     fit_lr: float = _f(1e-3, "Adam step size of the fit", lo=1e-8, hi=1.0)
     fit_lr_schedule: str = _f(
         "constant", "'constant' = fit_lr throughout each refit; 'cosine' = fit_lr decayed to 0 "
-        "over each refit's fit_steps (session 6, 2x128 on 109k labels: held-out fit error "
+        "over each refit's fit_steps (2x128 on 109k labels: held-out fit error "
         "0.126 at 10k constant steps, 0.097 at 30k cosine)", choices=("constant", "cosine"))
     fit_batch_size: int = _f(256, "labels per fit step", lo=1, hi=65_536)
     workers: int = _f(2, "processes flying the teacher's landings (the solver is the cost)",
@@ -290,7 +290,7 @@ class ImitationConfig:
         "rocketland.imitation.VALIDATION_SEED + i: none of the training, periodic-evaluation or "
         "Table-2 evaluation starts) flown by the policy after every refit; the phase hands RL "
         "the refit that met C1 most often (ties: the later round). 0 = the last refit. Why "
-        "(session 8): the last rounds' 40 learner flights read 88-95 % for three seeds whose "
+        "(docs/results.md): the last rounds' 40 learner flights read 88-95 % for three seeds whose "
         "final refits landed 84-100 % of the Table-2 cases, so one round's flights cannot tell "
         "the refits apart", lo=0, hi=100_000)
     bc_weight: float = _f(
