@@ -1,7 +1,7 @@
 """Vertical speed, horizontal speed and throttle command at altitude gates, case by case,
 from a ``rocketland evaluate`` output directory (``results.json`` + ``trajectories.npz``):
-the diagnosis behind docs/training-notes.md, session 6 (the shipped SD3 policy's crashes
-start their final burn too low).
+the diagnosis behind docs/results.md, "A teacher with a thrust reserve" (the crashes of an SD3
+clone of the default teacher start their final burn too low).
 
     .venv/bin/python scripts/descent_profile.py results --controller sd3 [--all]
 """

@@ -1,7 +1,7 @@
 """How well an actor of a given shape fits the teacher's labels: least squares on a run's
 saved labels (a checkpoint's ``replay.npz``: ``teacher_obs`` / ``teacher_actions``), 10 % of
 the rows held out, held-out MSE per action and per altitude band. The fit table of
-docs/training-notes.md, session 6 (held-out rows come from the same flights as the rest, so
+docs/results.md, "How do the imitation clones learn...?" (held-out rows come from the same flights as the rest, so
 the figures are indicative)::
 
     .venv/bin/python scripts/fit_probe.py RUN/checkpoints/step_*/replay.npz --hidden 256 256 --steps 30000 --cosine

@@ -1,7 +1,7 @@
 """Trace a controller's final descent next to the tracking field: altitude, position, velocity,
 the field's velocity v_track and the action, once a second below --below m and every step in
-the last second. The diagnosis behind docs/training-notes.md, session 3 (the session-2 SD3
-policy lowered its throttle in the last 20 m).
+the last second. The diagnosis behind docs/results.md, "What did learning alone with the 16-env
+off-policy trainer reach?" (an SD3 policy learned alone lowered its throttle in the last 20 m).
 
     .venv/bin/python scripts/trace_policy.py src/rocketland/policies/sd3-dagger.json [--cases 2]
     .venv/bin/python scripts/trace_policy.py gfold
