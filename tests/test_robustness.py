@@ -290,11 +290,13 @@ def _splitmix64(x: int) -> int:
 
 def test_counter_noise_is_splitmix64_box_muller_and_standard_normal():
     key, counter, channel = 123456789, 7, 3
-    out = np.empty((1, 1))
+    out = np.empty((1, 2))
     pd.normal_noise(np.array([key], dtype=np.uint64), np.array([counter]), channel, out)
     index = (counter * 64 + channel) * 2
     u = [((_splitmix64(key ^ _splitmix64(index + j)) >> 11) + 0.5) / 2**53 for j in (0, 1)]
-    assert out[0, 0] == pytest.approx(math.sqrt(-2 * math.log(u[0])) * math.cos(2 * math.pi * u[1]), rel=1e-15)
+    radius = math.sqrt(-2 * math.log(u[0]))
+    assert out[0, 0] == pytest.approx(radius * math.cos(2 * math.pi * u[1]), rel=1e-15)
+    assert out[0, 1] == pytest.approx(radius * math.sin(2 * math.pi * u[1]), rel=1e-15)
     n = 100_000
     out = np.empty((n, 4))
     pd.normal_noise(np.full(n, 99, dtype=np.uint64), np.arange(n), 0, out)
@@ -561,3 +563,16 @@ def test_scenario_names_and_levels_parse_or_fail_clearly():
         assert sorted(levels) == [1, 2, 3]
         for level in levels:
             assert Disturbances(**scenario_kwargs(name, level)).on
+
+
+def test_wind_acts_after_the_compiled_single_env_step_has_run():
+    """The compiled single-env step and the per-rocket kernel share the RK4 code: a stale
+    compiled copy of the former must not shadow the wind of the latter (envs/fast_single.py)."""
+    case = {"position": [100.0, 2500.0, -200.0], "velocity": [-4.0, -230.0, 3.0]}
+    states = []
+    for kwargs in ({}, {"disturbances": {"wind": {"mean_speed_20ft": 20.0}}}):
+        env = gym.make(ENV_ID, **kwargs)
+        env.reset(seed=0, options={"initial_state": case})
+        env.step(np.array([0.8, 0.0, 0.0]))
+        states.append(env.unwrapped.physics_state)
+    assert np.abs(states[1][3:6] - states[0][3:6]).max() > 0.01

@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "rocketland.commands.evaluate",
     "rocketland.commands.export",
     "rocketland.commands.replay",
+    "rocketland.commands.robustness",
 )
 
 

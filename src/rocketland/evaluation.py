@@ -185,10 +185,12 @@ class GuidanceController:
         self._controller = GfoldController(LandingConfig.from_kwargs(**self.env_kwargs))
 
     def reset(self, info: dict[str, Any]) -> None:
-        self._controller.reset(info["state"])
+        # the state estimate where the env has navigation or vehicle errors on (the guidance
+        # sees what a controller may see), else the true state
+        self._controller.reset(info.get("estimate", info["state"]))
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return self._controller.act(info["state"])
+        return self._controller.act(info.get("estimate", info["state"]))
 
 
 def shipped_policy_path(name: str) -> Path:
@@ -199,7 +201,7 @@ def shipped_policy_path(name: str) -> Path:
 # the observation mode is part of the policy (what it sees) and is taken from the file;
 # these are training choices and are ignored (the evaluation scores with the env's default
 # reward, Table-2 starts, default failure limits and time limit);
-TRAINING_ONLY_KEYS = ("reward", "initial", "failure", "max_episode_steps")
+TRAINING_ONLY_KEYS = ("reward", "initial", "failure", "max_episode_steps", "disturbances")
 # everything else (dt, substeps, vehicle, forces, aero, site, success and the shortcuts drag,
 # earth_rotation, gravity, gimbal_max_deg, dry_mass) is the judge's: a file that differs from
 # the evaluation env there is refused, unless --policy-env (policy_env=True) flies it in its own.
@@ -315,13 +317,13 @@ def available_shipped_controllers() -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------
-def evaluation_cases(n: int, seed: int = 0) -> list[dict[str, list[float] | float]]:
+def evaluation_cases(n: int, seed: int = 0, ranges: Any = None) -> list[dict[str, list[float] | float]]:
     """``n`` start states drawn from paper Table 2 with one generator seeded by ``seed``."""
     if not isinstance(n, int) or not 1 <= n <= MAX_EPISODES:
         raise ValueError(f"episodes must be an integer in [1, {MAX_EPISODES}], got {n!r}")
     if not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    task = LandingTask(LandingConfig())
+    task = LandingTask(LandingConfig() if ranges is None else LandingConfig(initial=ranges))
     rng = np.random.default_rng(seed)
     cases = []
     for _ in range(n):
@@ -349,10 +351,11 @@ class Episode:
     trajectory: dict[str, np.ndarray]
 
 
-def run_episode(controller: Controller, case: dict, env: gym.Env | None = None) -> Episode:
+def run_episode(controller: Controller, case: dict, env: gym.Env | None = None,
+                seed: int | None = None) -> Episode:
     """Fly one case to its end (touchdown, failure or the time limit)."""
     env = env or gym.make(ENV_ID, **controller.env_kwargs)
-    obs, info = env.reset(options={"initial_state": case})
+    obs, info = env.reset(seed=seed, options={"initial_state": case})
     controller.reset(info)
     times, states, actions = [0.0], [_flat_state(info["state"])], []
     sums = dict.fromkeys(REWARD_TERMS, 0.0)
@@ -417,10 +420,10 @@ def _case_vector_env_class():
         """The vector env with env i started at case i, and each env's last state kept from
         before an autoreset (``final_states``)."""
 
-        def __init__(self, starts: np.ndarray, **kwargs: Any):
+        def __init__(self, starts: np.ndarray, seeds: list[int] | None = None, **kwargs: Any):
             self._starts = starts
             self._first_reset = True
-            super().__init__(len(starts), seed=0, **kwargs)
+            super().__init__(len(starts), seed=0 if seeds is None else seeds, **kwargs)
             self.final_states = np.zeros_like(starts)
 
         def _reset_one(self, i: int) -> None:
@@ -439,7 +442,8 @@ def _case_vector_env_class():
     return CaseVectorEnv
 
 
-def fly_batched(controller: PolicyController, cases: list[dict], progress: Any = None) -> list[Episode]:
+def fly_batched(controller: PolicyController, cases: list[dict], progress: Any = None,
+                seeds: list[int] | None = None) -> list[Episode]:
     """Fly every case at once in the vector env, one batched policy forward per step.
 
     Each episode equals :func:`run_episode`'s for the same case bit for bit: the vector env's
@@ -449,7 +453,7 @@ def fly_batched(controller: PolicyController, cases: list[dict], progress: Any =
     config = LandingConfig.from_kwargs(**controller.env_kwargs)
     task = LandingTask(config)
     starts = np.stack([task.state_from_dict(case) for case in cases])
-    venv = _case_vector_env_class()(starts, config=config)
+    venv = _case_vector_env_class()(starts, seeds, config=config)
     n = len(cases)
     obs, _ = venv.reset()
     flat0 = _flat_states(starts)
@@ -498,12 +502,12 @@ def fly_batched(controller: PolicyController, cases: list[dict], progress: Any =
 _WORKER_CONTROLLERS: dict[str, Controller] = {}
 
 
-def _worker_episode(env_kwargs_json: str, case: dict) -> Episode:
+def _worker_episode(env_kwargs_json: str, case: dict, seed: int | None = None) -> Episode:
     controller = _WORKER_CONTROLLERS.get(env_kwargs_json)
     if controller is None:
         controller = GuidanceController(env_kwargs=json.loads(env_kwargs_json))
         _WORKER_CONTROLLERS[env_kwargs_json] = controller
-    return run_episode(controller, case)
+    return run_episode(controller, case, seed=seed)
 
 
 def _worker_optimum(case: dict) -> float:
@@ -574,6 +578,7 @@ class EvaluationResult:
     controllers: dict[str, dict[str, Any]]  # name -> {"source", "summary", "episodes"}
     trajectories: dict[str, list[dict[str, np.ndarray]]]
     seed: int
+    scenario: dict[str, Any] | None = None  # {"name", "level", "disturbances"} under a scenario
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -586,23 +591,29 @@ class EvaluationResult:
                                         "and glide-slope limits of the guidance planner (docs/guidance.md)",
             "paper": PAPER_RESULTS,
             "controllers": self.controllers,
+            **({"scenario": self.scenario} if self.scenario is not None else {}),
         }
 
 
 def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: int = 0,
              progress: bool = True, optimal: list[float] | None = None, batched: bool = True,
-             workers: int | None = None) -> EvaluationResult:
+             workers: int | None = None, seeds: list[int] | None = None) -> EvaluationResult:
     """Fly every controller on every case; returns records, summaries and trajectories.
 
     ``batched=True`` (default): a policy controller flies all cases at once in the vector env
     (:func:`fly_batched`), the guidance controller's cases and the per-case optimum are spread
     over ``workers`` processes (default: every core), while the policies fly. ``batched=False``
     flies every episode in turn through the single env (:func:`run_episode`). Both give the
-    same records, bit for bit (``tests/test_evaluation.py``).
+    same records, bit for bit (``tests/test_evaluation.py``). ``seeds``: the env seed of each
+    case (default: its index), which draws that case's disturbances where the controllers'
+    env has any on (``docs/robustness.md``); every controller gets the same.
     """
     from tqdm.auto import tqdm
 
     resolved = [make_controller(c) if isinstance(c, str) else c for c in controllers]
+    case_seeds = list(range(len(cases))) if seeds is None else [int(s) for s in seeds]
+    if len(case_seeds) != len(cases):
+        raise ValueError(f"seeds must have one entry per case ({len(cases)}), got {len(case_seeds)}")
     names = [c.name for c in resolved]
     if len(set(names)) != len(names):
         raise ValueError(f"controller names must be unique, got {names}")
@@ -618,7 +629,8 @@ def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: in
         if pool is not None:
             for c in pooled:
                 key = json.dumps(c.env_kwargs, sort_keys=True)
-                futures[c.name] = [pool.submit(_worker_episode, key, case) for case in cases]
+                futures[c.name] = [pool.submit(_worker_episode, key, case, case_seeds[i])
+                                   for i, case in enumerate(cases)]
                 for f in futures[c.name]:
                     f.add_done_callback(lambda _f, bar=bars[c.name]: bar.update())
             if optimal is None:
@@ -635,12 +647,12 @@ def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: in
                 continue
             bar = bars[controller.name]
             if batched and isinstance(controller, PolicyController):
-                episodes[controller.name] = fly_batched(controller, cases, progress=bar)
+                episodes[controller.name] = fly_batched(controller, cases, progress=bar, seeds=seeds)
             else:
                 env = gym.make(ENV_ID, **controller.env_kwargs)
                 episodes[controller.name] = []
-                for case in cases:
-                    episodes[controller.name].append(run_episode(controller, case, env))
+                for i, case in enumerate(cases):
+                    episodes[controller.name].append(run_episode(controller, case, env, case_seeds[i]))
                     bar.update()
             bar.close()
         for name, fs in futures.items():

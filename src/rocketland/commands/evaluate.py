@@ -29,6 +29,9 @@ def add_parser(subparsers) -> None:
                    help="fly a --policy file whose env_kwargs change the physics, time step or success "
                         "criteria in its own env instead of refusing it; its name then carries "
                         "'+policy-env' in every table and file")
+    p.add_argument("--scenario", metavar="NAME[:LEVEL]",
+                   help="fly every controller under a named disturbance scenario (wind, thrust, vehicle, "
+                        "navigation, actuator, initial) at LEVEL 1-3 (default 2); docs/robustness.md")
     p.add_argument("--training-runs", type=Path, nargs="*", default=None, metavar="RUN_DIR",
                    help="training run directories whose metrics.csv feed Fig. 3")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -54,23 +57,28 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if args.policy_env and not args.policy:
         raise ValueError("--policy-env applies to --policy files")
-    controllers: list = []
-    names = args.controller or ([] if args.policy else evaluation.available_shipped_controllers())
-    for name in names:
-        controllers.append(evaluation.make_controller(name))
-    for i, path in enumerate(args.policy):
-        c = evaluation.load_policy_controller(path, policy_env=args.policy_env)
-        if any(c.name == other.name for other in controllers):
-            c.name = f"{c.name}_{i + 1}"
-        controllers.append(c)
+    scenario = None
+    if args.scenario:
+        from rocketland import robustness
+        from rocketland.envs.disturbances import parse_scenario
+
+        scenario = robustness.scenario_record(*parse_scenario(args.scenario))
+    controllers = load_controllers(args.controller, args.policy, args.policy_env)
+    if scenario is not None:
+        controllers = [robustness.with_disturbances(c, scenario["disturbances"]) for c in controllers]
     evaluation.check_results_dir(args.out, args.force)
     logs = None
     if not args.no_figures:
         logs = _training_logs(args.training_runs) if args.training_runs else _shipped_training_logs()
     start = time.perf_counter()
-    cases = evaluation.evaluation_cases(args.episodes, args.seed)
+    if scenario is None:
+        cases, seeds = evaluation.evaluation_cases(args.episodes, args.seed), None
+    else:
+        cases = robustness.scenario_cases(args.episodes, args.seed, scenario["name"], scenario["level"])
+        seeds = robustness.case_seeds(args.episodes, args.seed)
     result = evaluation.evaluate(controllers, cases, seed=args.seed, progress=not args.quiet,
-                                 batched=not args.sequential, workers=args.workers)
+                                 batched=not args.sequential, workers=args.workers, seeds=seeds)
+    result.scenario = scenario
     figures = None
     if logs is not None:
         def figures(folder):
@@ -82,6 +90,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(str(p) for p in paths['figures'])}")
     print(f"results: {paths['json']}, {paths['csv']} ({time.perf_counter() - start:.0f} s)")
     return 0
+
+
+def load_controllers(names: list[str] | None, policies: list, policy_env: bool = False) -> list:
+    """The named controllers (default: every shipped one when no policy file is given) and
+    the policy files, a repeated name numbered."""
+    from rocketland import evaluation
+
+    controllers: list = []
+    names = names or ([] if policies else evaluation.available_shipped_controllers())
+    for name in names:
+        controllers.append(evaluation.make_controller(name))
+    for i, path in enumerate(policies):
+        c = evaluation.load_policy_controller(path, policy_env=policy_env)
+        if any(c.name == other.name for other in controllers):
+            c.name = f"{c.name}_{i + 1}"
+        controllers.append(c)
+    return controllers
 
 
 def _training_logs(run_dirs) -> dict[str, list[Path]]:

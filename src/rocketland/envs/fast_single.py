@@ -19,6 +19,13 @@ vector env's on this machine (``tests/test_fast_single.py``). NumPy and Numba ca
 platform's libm for the transcendental functions (exp, sin, atan2, ...); on a build of NumPy
 that dispatches these to its own SIMD routines they can differ by an ulp (~1e-16 relative),
 which leaves the physics state, and so the episode, unchanged (the state never reads them).
+
+Numba's on-disk cache (``cache=True``) of this module is keyed by this file alone, yet its
+machine code holds the kernels it calls inlined; and a stale copy loaded first also shadows
+the current kernels of the same name elsewhere in the process. A change to
+:mod:`rocketland.physics.kernels` therefore comes with a change to this file (its cache is
+then rebuilt): kernels revision 2, the disturbance slots ``P_WIND``, ``P_MASS_OFFSET``,
+``P_INERTIA_SCALE``.
 """
 
 from __future__ import annotations

@@ -232,12 +232,16 @@ def normal_noise(keys, counters, first_channel, out):
     """Standard normals ``out[i, j]`` for key ``keys[i]`` (uint64), counter ``counters[i]``
     (e.g. the step of the episode) and channel ``first_channel + j`` (< 64): a pure function
     of the three (counter-based generation, as in Salmon et al., *Parallel random numbers: as
-    easy as 1, 2, 3*, SC 2011, with SplitMix64 as the keyed hash). Each normal is Box-Muller's
-    ``sqrt(-2 ln u1) cos(2 pi u2)`` of two uniforms of that hash."""
+    easy as 1, 2, 3*, SC 2011, with SplitMix64 as the keyed hash). Channels 2k and 2k + 1
+    (counted from ``first_channel``) are Box-Muller's pair ``sqrt(-2 ln u1) (cos, sin)(2 pi u2)``
+    of two uniforms of that hash."""
     for i in range(out.shape[0]):
         base = (np.uint64(counters[i]) * _CHANNELS + np.uint64(first_channel)) * _TWO
-        for j in range(out.shape[1]):
+        for j in range(0, out.shape[1], 2):
             index = base + np.uint64(j) * _TWO
             u1 = _uniform(keys[i], index)
             u2 = _uniform(keys[i], index + _ONE)
-            out[i, j] = math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+            radius = math.sqrt(-2.0 * math.log(u1))
+            out[i, j] = radius * math.cos(2.0 * math.pi * u2)
+            if j + 1 < out.shape[1]:
+                out[i, j + 1] = radius * math.sin(2.0 * math.pi * u2)
