@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	# torch first, pinned: on these machines torch==2.13.0 resolves to a local CPU wheel
 	# (pyproject.toml asks for torch>=2.4,<3; a bare range would pull a multi-GB CUDA build).
 	$(BIN)/python -m pip install --quiet "torch==2.13.0"
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,sweep]"
 	touch $(STAMP)
 
 run: $(STAMP)

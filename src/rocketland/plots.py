@@ -324,11 +324,12 @@ def learning_curve_rows(metrics_csv: Path, bucket_steps: int = 1_000_000,
     return rows
 
 
-def write_learning_curve(metrics_csv: Path, out: Path) -> Path:
+def write_learning_curve(metrics_csv: Path, out: Path, bucket_steps: int = 1_000_000) -> Path:
     """:func:`learning_curve_rows` as a small CSV (``NAME_curve.csv`` beside a policy file)."""
     from rocketland.io import atomic_write_bytes
 
-    lines = [LEARNING_CURVE_HEADER] + [f"{k},{s},{e},{v!r}" for k, s, e, v in learning_curve_rows(metrics_csv)]
+    rows = learning_curve_rows(metrics_csv, bucket_steps)
+    lines = [LEARNING_CURVE_HEADER] + [f"{k},{s},{e},{v!r}" for k, s, e, v in rows]
     atomic_write_bytes(Path(out), ("\n".join(lines) + "\n").encode())
     return Path(out)
 
