@@ -17,6 +17,8 @@ COMMAND_MODULES = (
     "rocketland.commands.export",
     "rocketland.commands.replay",
     "rocketland.commands.robustness",
+    "rocketland.commands.sweep",
+    "rocketland.commands.report",
 )
 
 
