@@ -34,7 +34,7 @@ from torch import nn
 
 from rocketland.agents import AgentConfig, ReplayBuffer, make_agent
 from rocketland.agents.networks import cpu_has_amx_bf16
-from rocketland.training import choose_num_threads
+from rocketland.runs import choose_num_threads
 
 # ---------------------------------------------------------------------------------------
 # (a) the authors' formulation, plain fp32

@@ -14,7 +14,8 @@ import pytest
 from rocketland import evaluation
 from rocketland.agents import config_from_dict, load_policy
 from rocketland.cli import main
-from rocketland.training import MetricsLog, Trainer, export_policy, load_checkpoint
+from rocketland.runs import MetricsLog, load_checkpoint
+from rocketland.training import Trainer, export_policy
 
 POLICIES = Path(evaluation.__file__).parent / "policies"
 

@@ -168,7 +168,7 @@ def test_selection_hands_rl_the_refit_that_validated_best(monkeypatch):
 
 def test_validation_flies_deterministic_landings_from_their_own_seeds():
     from rocketland.imitation import VALIDATION_SEED, validation_success
-    from rocketland.training import ActionScaler, evaluation_env_kwargs, make_vector_env
+    from rocketland.rollout import ActionScaler, evaluation_env_kwargs, make_vector_env
 
     lowest_flight_seed = min(s for k in range(1000) for s in flight_seeds(999, k, 1000))
     assert VALIDATION_SEED + 100_000 < lowest_flight_seed

@@ -11,7 +11,8 @@ from safetensors.torch import load_file
 
 from rocketland.agents import config_from_dict, load_policy
 from rocketland.cli import main
-from rocketland.training import Trainer, load_checkpoint
+from rocketland.runs import load_checkpoint
+from rocketland.training import Trainer
 
 
 def small_config(algo: str, total_steps: int = 800, **run):
@@ -124,7 +125,7 @@ def test_damaged_checkpoint_without_digests_still_never_loads_garbage(tmp_path):
     (ckpt_dir / "evil.npy").replace(ckpt_dir / "replay.npz")
     pointer_path = run_dir / "checkpoints" / "latest.json"
     pointer = json.loads(pointer_path.read_text())
-    from rocketland.training import _sha256
+    from rocketland.runs import _sha256
 
     pointer["files"]["replay.npz"] = _sha256(ckpt_dir / "replay.npz")
     pointer_path.write_text(json.dumps(pointer))
@@ -213,7 +214,7 @@ def test_evaluation_during_training_drops_the_training_start_states():
     """As ``rocketland evaluate`` does (evaluation.TRAINING_ONLY_KEYS): periodic evaluations fly
     Table-2 starts, whatever curriculum or wider box the training starts came from."""
     from rocketland.evaluation import TRAINING_ONLY_KEYS
-    from rocketland.training import evaluation_env_kwargs
+    from rocketland.rollout import evaluation_env_kwargs
 
     assert "initial" in TRAINING_ONLY_KEYS
     kwargs = {"observation": "paper", "initial": {"low_start_fraction": 0.5, "x_range": [-600.0, 600.0]}}

@@ -38,6 +38,7 @@ import torch.nn.functional as F
 from rocketland.agents.config import TrainConfig
 from rocketland.agents.core import OffPolicyAgent
 from rocketland.agents.networks import Actor
+from rocketland.rollout import ActionScaler, evaluate, evaluation_env_kwargs, make_vector_env
 
 TEACHER_ENV_PREFIX = "rocketland/"
 ROUND_SEED_STRIDE = 100_003  # flight seeds of round k: base + k * stride + i
@@ -148,8 +149,6 @@ def check_teacher_fits(cfg: TrainConfig, action_low: np.ndarray, action_high: np
 
 def validation_success(agent: OffPolicyAgent, env, scaler) -> float:
     """C1 rate of the policy's deterministic landings from ``VALIDATION_SEED + i``."""
-    from rocketland.training import evaluate
-
     return float(evaluate(agent, env, scaler, VALIDATION_SEED)["eval/success_rate"])
 
 
@@ -169,8 +168,6 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
     env_steps = 0
     validation = None
     if im.select_episodes:
-        from rocketland.training import ActionScaler, evaluation_env_kwargs, make_vector_env
-
         validation = make_vector_env(run.env_id, im.select_episodes,
                                      evaluation_env_kwargs(cfg.env_kwargs))
         scaler = ActionScaler(validation.single_action_space)

@@ -25,10 +25,10 @@ import torch
 from rocketland.agents.config import PPOConfig, TrainConfig
 from rocketland.agents.policy import save_policy
 from rocketland.agents.ppo import PPOAgent, gae
-from rocketland.training import (
+from rocketland.rollout import evaluate
+from rocketland.runs import (
     Checkpoint,
     RunBase,
-    evaluate,
     machine_description,
     training_record,
     write_checkpoint,
@@ -38,7 +38,7 @@ SUCCESS_MARK = 0.95  # the policy record notes the first periodic evaluation at 
 
 
 class _DeterministicActor:
-    """The ``agent.act(obs) -> actions in [-1, 1]`` face that :func:`training.evaluate` calls."""
+    """The ``agent.act(obs) -> actions in [-1, 1]`` face that :func:`rocketland.rollout.evaluate` calls."""
 
     def __init__(self, agent: PPOAgent):
         self.agent = agent

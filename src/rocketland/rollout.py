@@ -1,0 +1,97 @@
+"""What every training loop shares with the imitation phase: the vector env of a run, the
+evaluation env's kwargs, the action scaling, and the deterministic periodic evaluation.
+
+Both :mod:`rocketland.training` (and :mod:`rocketland.ppo_training`) and
+:mod:`rocketland.imitation` import from here, so neither imports the other's internals.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+
+class Actor(Protocol):
+    """Anything with ``act(obs) -> actions in [-1, 1]`` (an off-policy agent, PPO's
+    deterministic actor)."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+def make_vector_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any]) -> gym.vector.VectorEnv:
+    """rocketland ids through rocketland.envs (imported lazily); any other gymnasium id as a
+    synchronous vector env with SAME_STEP autoreset (the semantics the replay buffer expects)."""
+    if env_id.startswith("rocketland/"):
+        from rocketland.envs import make_vector_env as make_rocket_vector_env
+
+        return make_rocket_vector_env(num_envs, **env_kwargs)
+    try:
+        return gym.make_vec(env_id, num_envs, vectorization_mode="sync",
+                            vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+                            **env_kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"cannot make environment {env_id!r}: {exc}") from exc
+
+
+def evaluation_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The training env's kwargs without its start states (a curriculum, a wider box):
+    evaluations during training fly the task's own start distribution (for the rocket,
+    Table 2)."""
+    return {k: v for k, v in env_kwargs.items() if k != "initial"}
+
+
+def episode_success(infos: dict[str, Any], i: int) -> bool | None:
+    """``info["success"][i]`` where the env reports it (rocketland), else None."""
+    for source in (infos, infos.get("final_info") or {}):
+        if "success" in source:
+            mask = source.get("_success")
+            if mask is None or bool(mask[i]):
+                return bool(source["success"][i])
+    return None
+
+
+class ActionScaler:
+    """Agents act in [-1, 1]^d; environments may use any finite Box."""
+
+    def __init__(self, space: gym.spaces.Box):
+        if not isinstance(space, gym.spaces.Box) or not np.all(np.isfinite(space.low)) \
+                or not np.all(np.isfinite(space.high)):
+            raise ValueError(f"need a bounded continuous (Box) action space, got {space}")
+        self.low = space.low.astype(np.float32)
+        self.high = space.high.astype(np.float32)
+
+    def to_env(self, action: np.ndarray) -> np.ndarray:
+        return (self.low + (action + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+
+def evaluate(agent: Actor, env: gym.vector.VectorEnv, scaler: ActionScaler,
+             seed: int) -> dict[str, float]:
+    """One deterministic episode per sub-env, sub-env i reset with ``seed + i``."""
+    n = env.num_envs
+    obs, _ = env.reset(seed=seed)
+    returns = np.zeros(n)
+    lengths = np.zeros(n, dtype=np.int64)
+    done = np.zeros(n, dtype=bool)
+    successes: list[bool] = []
+    while not done.all():
+        action = agent.act(obs)
+        obs, reward, terminated, truncated, infos = env.step(scaler.to_env(action))
+        running = ~done
+        returns[running] += reward[running]
+        lengths[running] += 1
+        for i in np.flatnonzero(running & (terminated | truncated)):
+            done[i] = True
+            success = episode_success(infos, i)
+            if success is not None:
+                successes.append(success)
+    out = {"eval/episodic_return": float(returns.mean()),
+           "eval/episodic_return_std": float(returns.std()),
+           "eval/episodic_length": float(lengths.mean())}
+    if successes:
+        out["eval/success_rate"] = float(np.mean(successes))
+    return out
+
+
+__all__ = ["ActionScaler", "Actor", "episode_success", "evaluate", "evaluation_env_kwargs", "make_vector_env"]
