@@ -51,6 +51,10 @@ class MissingExtra(ImportError):
     """An optional dependency (the ``sweep`` extra) is not installed."""
 
 
+class Busy(RuntimeError):
+    """A run directory or sweep folder is locked by another process."""
+
+
 def require(module: str, what: str) -> Any:
     """``import module``, or :class:`MissingExtra` saying how to install it."""
     import importlib
@@ -277,7 +281,7 @@ def _locked(path: Path, wait_s: float):
                 break
             except BlockingIOError:
                 if time.monotonic() >= deadline:
-                    raise RuntimeError(f"{path.parent} is in use by another process "
+                    raise Busy(f"{path.parent} is in use by another process "
                                        f"(lock {path.name} held for {wait_s:.0f} s)") from None
                 time.sleep(0.5)
         yield

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
                                cpus_per_run=args.cpus_per_run, max_retries=args.max_retries,
                                force=args.force, progress=not args.no_progress,
                                tensorboard=not args.no_tensorboard)
-    except sweep.MissingExtra as exc:
+    except (sweep.MissingExtra, sweep.Busy) as exc:
         print(f"rocketland sweep: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
