@@ -30,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rocketland.agents.config import TrainConfig, config_from_dict, load_config
+from rocketland.config import TrainConfig, config_from_dict, load_config
 from rocketland.training import make_trainer
 
 ROOT = Path(__file__).resolve().parents[1]

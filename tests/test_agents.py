@@ -11,18 +11,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rocketland.agents import (
-    AgentConfig,
-    ReplayBuffer,
-    config_from_dict,
-    load_policy,
-    make_agent,
-    preset,
-    save_policy,
-    softmax_operator,
-)
+from rocketland.agents import AgentConfig, ReplayBuffer, load_policy, make_agent, preset, save_policy, softmax_operator
 from rocketland.agents.networks import Critic
 from rocketland.agents.softmax import gaussian_log_density
+from rocketland.config import config_from_dict
 
 torch.set_num_threads(1)  # tiny tensors: threads only add contention on a shared machine
 

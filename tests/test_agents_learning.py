@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from rocketland.agents import config_from_dict
+from rocketland.config import config_from_dict
 from rocketland.training import Trainer
 
 THRESHOLD_SUCCESS = 0.8

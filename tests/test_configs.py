@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rocketland.agents.config import load_config
+from rocketland.config import load_config
 from rocketland.envs import LandingConfig
 
 CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").rglob("*.toml"))

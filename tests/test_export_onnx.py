@@ -202,7 +202,7 @@ def test_safetensors_copy_of_a_policy_file(tmp_path, capsys):
 
 
 def test_onnx_from_a_training_run_checkpoint(tmp_path):
-    from rocketland.agents import config_from_dict
+    from rocketland.config import config_from_dict
     from rocketland.training import Trainer
 
     cfg = config_from_dict({"preset": "sb3",

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from rocketland import evaluation
-from rocketland.agents import config_from_dict, load_policy
+from rocketland.agents import load_policy
 from rocketland.cli import main
+from rocketland.config import config_from_dict
 from rocketland.runs import MetricsLog, load_checkpoint
 from rocketland.training import Trainer, export_policy
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from rocketland.agents import config_from_dict
 from rocketland.agents.buffer import ReplayBuffer
 from rocketland.agents.core import make_agent
+from rocketland.config import config_from_dict
 from rocketland.imitation import fit_actors, flight_seeds, pretrain
 from rocketland.training import Trainer
 from test_training import assert_same_weights, curve, final_weights
@@ -77,7 +77,7 @@ def test_cloning_term_pulls_the_actor_to_the_teacher_and_warmup_freezes_it(algo)
     start = cloning_error()
     teacher = {"obs": teacher_obs, "actions": teacher_actions, "weight": 100.0}
     for _ in range(150):
-        agent.update(buffer.sample(64, rng), teacher=teacher)
+        agent.update(buffer.sample(64, rng), cloning=teacher)
     assert cloning_error() < 0.2 * start
 
 

@@ -100,3 +100,14 @@ def test_a_layer_imports_only_the_layers_below_it(layer):
     wrong = {(m, t) for m, targets in graph.items() if m == layer or m.startswith(layer + ".")
              for t in targets if not any(t == a or t.startswith(a + ".") for a in allowed)}
     assert not wrong, wrong
+
+
+def test_the_agents_know_nothing_of_teachers_or_guidance():
+    """A behaviour-cloning term takes labelled states; where the labels come from (the guidance
+    baseline, a teacher) is the imitation layer's business."""
+    import re
+
+    words = re.compile(r"teacher|guidance|gfold|imitation", re.IGNORECASE)
+    hits = [f"{p.name}:{n}" for p in (PACKAGE / "agents").rglob("*.py")
+            for n, line in enumerate(p.read_text().splitlines(), 1) if words.search(line)]
+    assert not hits, hits

@@ -10,9 +10,10 @@ import pytest
 import torch
 from tests.test_training import assert_same_weights, curve, final_weights
 
-from rocketland.agents import config_from_dict, load_policy
+from rocketland.agents import load_policy
 from rocketland.agents.config import PPOConfig
 from rocketland.agents.ppo import PPOAgent, RunningMeanStd, gae
+from rocketland.config import config_from_dict
 from rocketland.ppo_training import PPOTrainer
 
 

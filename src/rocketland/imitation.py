@@ -35,9 +35,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rocketland.agents.config import TrainConfig
 from rocketland.agents.core import OffPolicyAgent
 from rocketland.agents.networks import Actor
+from rocketland.config import TrainConfig
 from rocketland.rollout import ActionScaler, evaluate, evaluation_env_kwargs, make_vector_env
 
 TEACHER_ENV_PREFIX = "rocketland/"

@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from rocketland.agents.config import PPOConfig, TrainConfig
+from rocketland.agents.config import PPOConfig
 from rocketland.agents.policy import save_policy
 from rocketland.agents.ppo import PPOAgent, gae
+from rocketland.config import TrainConfig
 from rocketland.rollout import evaluate
 from rocketland.runs import (
     Checkpoint,

@@ -47,8 +47,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from rocketland.agents.config import TrainConfig, config_from_dict
 from rocketland.agents.policy import atomic_save_safetensors, load_safetensors
+from rocketland.config import TrainConfig, config_from_dict
 from rocketland.io import atomic_write, atomic_write_bytes, remove_stale_temporaries
 from rocketland.rollout import ActionScaler, episode_success, evaluation_env_kwargs, make_vector_env
 

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 
 from rocketland.agents.buffer import ReplayBuffer
-from rocketland.agents.config import TrainConfig, config_from_dict
 from rocketland.agents.core import OffPolicyAgent, make_agent
 from rocketland.agents.policy import load_policy, save_policy
+from rocketland.config import TrainConfig, config_from_dict
 from rocketland.io import atomic_write_bytes, progress_rows
 from rocketland.rollout import evaluate
 from rocketland.runs import (
@@ -281,7 +281,7 @@ class Trainer(RunBase):
         if weight <= 0.0:
             return {}
         idx = self.rng.integers(0, len(self.teacher_labels["obs"]), size=self.cfg.agent.batch_size)
-        return {"teacher": {"obs": self.teacher_labels["obs"][idx],
+        return {"cloning": {"obs": self.teacher_labels["obs"][idx],
                             "actions": self.teacher_labels["actions"][idx], "weight": weight}}
 
     def _postfix(self, start_step: int, start_time: float) -> dict[str, str]:

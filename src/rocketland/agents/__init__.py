@@ -1,4 +1,4 @@
-"""DDPG, TD3 and SD3 over one off-policy core (see docs/agents.md).
+"""DDPG, TD3 and SD3 over one off-policy core, and PPO (see docs/agents.md).
 
 Typical use::
 
@@ -8,14 +8,7 @@ Typical use::
 """
 
 from rocketland.agents.buffer import ReplayBuffer
-from rocketland.agents.config import (
-    AgentConfig,
-    RunConfig,
-    TrainConfig,
-    config_from_dict,
-    load_config,
-    preset,
-)
+from rocketland.agents.config import AgentConfig, PPOConfig, agent_config, preset
 from rocketland.agents.core import OffPolicyAgent, SD3Agent, TD3Agent, make_agent
 from rocketland.agents.policy import LoadedPolicy, load_policy, save_policy
 from rocketland.agents.softmax import softmax_operator
@@ -24,13 +17,11 @@ __all__ = [
     "AgentConfig",
     "LoadedPolicy",
     "OffPolicyAgent",
+    "PPOConfig",
     "ReplayBuffer",
-    "RunConfig",
     "SD3Agent",
     "TD3Agent",
-    "TrainConfig",
-    "config_from_dict",
-    "load_config",
+    "agent_config",
     "load_policy",
     "make_agent",
     "preset",

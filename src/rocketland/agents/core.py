@@ -102,8 +102,8 @@ class OffPolicyAgent:
         optimizer.step()
 
     def _actor_loss(self, actor: Actor, critic: Critic, obs: torch.Tensor,
-                    teacher: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
-        """-mean Q(s, pi(s)); with ``teacher`` (labelled states ``obs``, their ``actions`` and
+                    cloning: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """-mean Q(s, pi(s)); with ``cloning`` (labelled states ``obs``, their ``actions`` and
         the cloning ``weight`` w) TD3+BC's loss (Fujimoto & Gu 2021, eq. 3, divided by their
         alpha = 1/w): ``-Q / mean|Q| + w mean (pi(s_t) - a_t)^2``, the Q scale detached."""
         # the critic is only differentiated through, not trained here: freezing its weights
@@ -111,11 +111,11 @@ class OffPolicyAgent:
         critic.requires_grad_(False)
         q = critic(obs, actor(obs)).float()
         critic.requires_grad_(True)
-        if teacher is None:
+        if cloning is None:
             return -q.mean()
         scale = 1.0 / q.detach().abs().mean().clamp_min(1e-6)
-        cloning = F.mse_loss(actor(teacher["obs"]).float(), teacher["actions"])
-        return -scale * q.mean() + teacher["weight"] * cloning
+        bc = F.mse_loss(actor(cloning["obs"]).float(), cloning["actions"])
+        return -scale * q.mean() + cloning["weight"] * bc
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         """Observations as the networks see them (standardised with the running statistics
@@ -136,11 +136,11 @@ class OffPolicyAgent:
                 out[key] = self.normalize(out[key])
         return out
 
-    def teacher_tensors(self, teacher: dict[str, Any] | None) -> dict[str, Any] | None:
-        if teacher is None:
+    def cloning_tensors(self, cloning: dict[str, Any] | None) -> dict[str, Any] | None:
+        if cloning is None:
             return None
-        arrays = self.batch_to_tensors({"obs": teacher["obs"], "actions": teacher["actions"]})
-        return {**arrays, "weight": float(teacher["weight"])}
+        arrays = self.batch_to_tensors({"obs": cloning["obs"], "actions": cloning["actions"]})
+        return {**arrays, "weight": float(cloning["weight"])}
 
     # --- acting ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -159,11 +159,11 @@ class OffPolicyAgent:
         return action.astype(np.float32)
 
     # --- learning --------------------------------------------------------------------------
-    def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
+    def update(self, batch: dict[str, np.ndarray], cloning: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
-        """One gradient update on ``batch``. ``teacher`` (``obs``, ``actions``, ``weight``)
+        """One gradient update on ``batch``. ``cloning`` (``obs``, ``actions``, ``weight``)
         adds TD3+BC's cloning term to the actor loss; ``update_actor=False`` steps the
-        critics (and the targets' Polyak averages) only (rocketland.imitation)."""
+        critics (and the targets' Polyak averages) only (a warm-up of the critics)."""
         raise NotImplementedError
 
     # --- state -----------------------------------------------------------------------------
@@ -298,10 +298,10 @@ class TD3Agent(OffPolicyAgent):
                                   for target in self.critic_targets]).amin(0)
         return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
 
-    def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
+    def update(self, batch: dict[str, np.ndarray], cloning: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
         b = self.batch_to_tensors(batch)
-        teacher_t = self.teacher_tensors(teacher)
+        cloning_t = self.cloning_tensors(cloning)
         self.num_updates += 1
         # 1. critics: the clipped double-Q target, both losses summed under one optimiser
         target = self.target_values(b)
@@ -317,7 +317,7 @@ class TD3Agent(OffPolicyAgent):
         if self.num_updates % self.policy_delay == 0:
             if update_actor:
                 with self.autocast():
-                    actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"], teacher_t)
+                    actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"], cloning_t)
                 self._step(self.actor_opt, actor_loss, [self.actor])
                 metrics["losses/actor_loss"] = actor_loss.detach()
             for critic, target_net in zip(self.critics, self.critic_targets, strict=True):
@@ -396,14 +396,14 @@ class SD3Agent(OffPolicyAgent):
         soft_value = softmax_operator(next_q, cfg.beta, log_density)  # [2, B]
         return b["rewards"] + cfg.gamma * (1.0 - b["terminated"]) * soft_value
 
-    def update(self, batch: dict[str, np.ndarray], teacher: dict[str, Any] | None = None,
+    def update(self, batch: dict[str, np.ndarray], cloning: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
         """Both pairs at once: their targets from the target networks as they stand, then
         critic i towards y_i, then actor i against critic i, then all targets (pair 2 sees
         target critic 1 one soft update older than in the authors' strictly sequential
         order)."""
         b = self.batch_to_tensors(batch)
-        teacher_t = self.teacher_tensors(teacher)
+        cloning_t = self.cloning_tensors(cloning)
         self.num_updates += 1
         # 1. critics: critic i towards pair i's softmax target
         targets = self.target_values(b)  # [2, B]
@@ -418,7 +418,7 @@ class SD3Agent(OffPolicyAgent):
         # 2. actors: actor i against its own (just updated) critic i
         if update_actor:
             with self.autocast():
-                actor_losses = [self._actor_loss(self.actors[i], self.critics[i], b["obs"], teacher_t)
+                actor_losses = [self._actor_loss(self.actors[i], self.critics[i], b["obs"], cloning_t)
                                 for i in range(2)]
             self._step(self.actor_opt, actor_losses[0] + actor_losses[1], self.actors)
             metrics["losses/actor_loss"] = actor_losses[0].detach()

@@ -15,7 +15,8 @@ import dataclasses
 import json
 import sys
 
-from rocketland.agents.config import ALGOS, config_from_dict, load_config, validate
+from rocketland.agents.config import ALGOS, validate
+from rocketland.config import config_from_dict, load_config
 
 
 def _steps(text: str) -> int:
