@@ -5,9 +5,11 @@
 
 Prints the cold build time of the re-solved program (canonicalisation + first solve), the
 median / p90 time of one re-solve (one convex program: parameter update + Clarabel) over the
-re-solves of the landings flown, the time of one whole re-plan (the edge search: several
-re-solves), and, with ``--landings``, the landing statistics in the full 6-DOF env (drag, J2,
-Earth rotation on) against the per-case fuel optimum. ``--json PATH`` writes all of it.
+re-solves of the landings flown, the re-plans per landing, and the landing statistics of the
+guidance controller on the seeded Table-2 cases of ``rocketland evaluate --seed SEED`` in the
+full 6-DOF env (drag, J2, Earth rotation on) against the per-case fuel optimum. The landings
+fly one after the other in this process (``rocketland evaluate`` spreads them over a process
+pool), so every re-solve is timed. ``--json PATH`` writes all of it.
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ import time
 
 import numpy as np
 
+from rocketland import evaluation
 from rocketland.guidance.controller import ControllerSettings
-from rocketland.guidance.evaluation import evaluate_gfold
 from rocketland.guidance.fuel_optimal import PowerDescentProgram
 
 
@@ -28,11 +30,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--landings", type=int, default=1,
                         help="seeded Table-2 landings to fly (default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="first env seed (default 0)")
-    parser.add_argument("--thrust-error", type=float, default=0.0,
-                        help="unmodelled thrust error, e.g. -0.03 (default 0)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="the cases' seed, as in rocketland evaluate --seed (default 0)")
     parser.add_argument("--json", default=None, help="write the results to this file")
-    parser.add_argument("--verbose", action="store_true", help="print every landing")
     args = parser.parse_args()
     if args.landings < 1:
         parser.error("--landings must be >= 1")
@@ -42,13 +42,19 @@ def main() -> int:
     PowerDescentProgram(nodes)  # a fresh build (the controller's cached one is separate)
     cold_build = time.perf_counter() - t0
 
+    cases = evaluation.evaluation_cases(args.landings, args.seed)
+    controller = evaluation.GuidanceController()
     t0 = time.perf_counter()
-    summary, results, solve_times = evaluate_gfold(
-        cases=args.landings, seed=args.seed, thrust_error=args.thrust_error,
-        verbose=args.verbose)
+    episodes = [evaluation.run_episode(controller, case) for case in cases]
     wall = time.perf_counter() - t0
-    solves = np.array(solve_times) * 1e3
-    replans = sum(r.replans for r in results)
+    records = [e.record for e in episodes]
+    for record, optimum in zip(records, evaluation.optimal_propellants(cases), strict=True):
+        record["optimal_propellant_kg"] = optimum
+        record["propellant_ratio"] = record["propellant_kg"] / optimum
+    summary = evaluation.summarize(records)
+    solves = np.array(controller.controller.solve_times_s) * 1e3
+    replans = sum(e.extras["replans"] for e in episodes)
+    fallback = sum(e.extras["fallback_steps"] > 0 for e in episodes)
 
     print(f"machine: {platform.processor() or platform.machine()}, python "
           f"{platform.python_version()}")
@@ -59,15 +65,12 @@ def main() -> int:
           f"max {solves.max():.1f} ms")
     print(f"re-plans: {replans / args.landings:.1f} per landing, "
           f"{solves.size / max(replans, 1):.1f} solves each (edge search)")
-    print(f"wall time per landing (controller + env + optimum): {wall / args.landings:.2f} s")
-    print(f"landings: {summary['success_c1']}/{summary['cases']} meet C1, "
-          f"{summary['success_5m']} inside +-5 m; mean landing error "
-          f"{summary['mean_landing_error_m']:.2f} m (max {summary['max_landing_error_m']:.2f})")
-    print(f"propellant: median {summary['median_propellant_kg']:.0f} kg; ratio to the per-case "
-          f"optimum median {summary['median_fuel_ratio']:.3f}, max "
-          f"{summary['max_fuel_ratio']:.3f}")
-    print(f"end reasons: {summary['end_reasons']}; landings that used the fallback law: "
-          f"{summary['cases_with_fallback']}")
+    print(f"wall time per landing (controller + env): {wall / args.landings:.2f} s")
+    print(f"landings: {summary['success_rate']:.0%} meet C1, {summary['success_5m_rate']:.0%} inside "
+          f"+-5 m; mean landing error {summary['landing_error_mean']:.2f} m")
+    print(f"propellant: median {summary['propellant_median_kg']:.0f} kg; ratio to the per-case "
+          f"optimum median {summary['propellant_ratio_median']:.3f}")
+    print(f"end reasons: {summary['end_reasons']}; landings that used the fallback law: {fallback}")
     if args.json:
         record = {
             "nodes": nodes, "cold_build_ms": cold_build * 1e3,
@@ -76,8 +79,8 @@ def main() -> int:
                            "max": float(solves.max()), "count": int(solves.size)},
             "solves_per_landing": solves.size / args.landings,
             "replans_per_landing": replans / args.landings,
-            "summary": summary, "thrust_error": args.thrust_error, "seed": args.seed,
-            "landings": [r.__dict__ for r in results],
+            "summary": summary, "seed": args.seed,
+            "landings": [{**r, **e.extras} for r, e in zip(records, episodes, strict=True)],
         }
         with open(args.json, "w") as fh:
             json.dump(record, fh, indent=1, default=float)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from rocketland import evaluation
 from rocketland.guidance.controller import (
     ControllerSettings,
     GfoldController,
@@ -14,7 +15,6 @@ from rocketland.guidance.controller import (
     launch_to_body,
     limit_tilt,
 )
-from rocketland.guidance.evaluation import fly, make_env, optimum_for
 
 UPRIGHT = [-90.0, 0.0, 0.0]
 
@@ -30,9 +30,20 @@ def start_state(position, velocity, euler_deg=UPRIGHT, mass=35_000.0) -> dict:
 
 @pytest.fixture(scope="module")
 def env():
-    e = make_env()
+    import gymnasium as gym
+
+    e = gym.make(evaluation.ENV_ID)
     yield e
     e.close()
+
+
+def fly(case: dict, **env_kwargs) -> tuple[dict, dict]:
+    """The guidance baseline on ``case`` through the evaluation's one episode loop: the
+    episode's record with its fuel ratio, and the controller's own account."""
+    episode = evaluation.run_episode(evaluation.GuidanceController(env_kwargs=env_kwargs), case)
+    optimum = evaluation.optimal_propellants([case], env_kwargs)[0]
+    return {**episode.record, "fuel_ratio": episode.record["propellant_kg"] / optimum,
+            "optimal_propellant_kg": optimum}, episode.extras
 
 
 def test_euler_convention_matches_spec():
@@ -135,42 +146,36 @@ def test_bad_settings_name_the_field():
         GfoldController(None, no_such_setting=1.0)
 
 
-def test_lands_seeded_table2_cases_in_full_6dof_env(env):
-    """Drag, J2 and Earth rotation on. Seeds chosen before any run of these cases."""
-    for seed in (500, 501, 502):
-        controller = GfoldController(env.unwrapped.config)
-        result, _ = fly(env, controller, seed=seed)
-        assert result.success, result
-        assert result.fallback_steps == 0
-        assert result.fuel_ratio < 1.10, result
+def test_lands_seeded_table2_cases_in_full_6dof_env():
+    """Drag, J2 and Earth rotation on. Cases chosen before any run of them."""
+    for case in evaluation.evaluation_cases(3, seed=500):
+        record, extras = fly(case)
+        assert record["success"], record
+        assert extras["fallback_steps"] == 0 and extras["solves"] > 0, extras
+        assert record["fuel_ratio"] < 1.10, record
 
 
 def test_drag_free_flat_earth_landing_uses_near_optimal_propellant():
     """With the env reduced to the planner's own model (uniform gravity, no drag, no Earth
     rotation) the controller's fuel is close to the per-case optimum: the margins (tf + 0.5 s,
     5 % thrust reserve, the terminal descent from 30 m) cost a few percent, no more."""
-    env = make_env(drag=False, earth_rotation=False, gravity="uniform")
-    controller = GfoldController(env.unwrapped.config)
     state = start_state([0.0, 2500.0, 0.0], [0.0, -230.0, 0.0])
-    result, _ = fly(env, controller, initial_state=state)
-    env.close()
-    assert result.success, result
-    assert result.optimal_propellant_kg == pytest.approx(optimum_for(state, None), rel=1e-3)
-    assert 1.0 <= result.fuel_ratio < 1.08, result
+    record, _ = fly(state, drag=False, earth_rotation=False, gravity="uniform")
+    assert record["success"], record
+    assert 1.0 <= record["fuel_ratio"] < 1.08, record
 
 
 @pytest.mark.slow
 def test_hundred_seeded_table2_landings():
-    """The measured evaluation (docs/guidance.md section 4): env seeds 0-99, full 6-DOF env.
+    """The measured evaluation (docs/guidance.md section 4): the 100 seed-0 cases of
+    ``rocketland evaluate``, full 6-DOF env.
 
     Targets of the task: >= 99 C1 landings, median propellant <= 1.10x the per-case optimum,
-    median re-solve <= 20 ms, mean landing error < 0.5 m. Measured: 100/100, 1.047x, 5.7 ms,
-    0.49 m; the error bound here (1.0 m) leaves slack for solver/platform differences, so a
-    pass does not by itself show the 0.5 m target."""
-    from rocketland.guidance.evaluation import evaluate_gfold
-
-    summary, _, solve_times = evaluate_gfold(cases=100, seed=0)
-    assert summary["success_c1"] >= 99, summary
-    assert summary["median_fuel_ratio"] <= 1.10, summary
-    assert summary["mean_landing_error_m"] < 1.0, summary
-    assert float(np.median(solve_times)) < 0.020
+    mean landing error < 0.5 m (the re-solve time: benchmarks/guidance_solve.py). Measured:
+    100/100, 1.045x, 0.48 m (`make run`); the error bound here (1.0 m) leaves slack for
+    solver/platform differences, so a pass does not by itself show the 0.5 m target."""
+    result = evaluation.evaluate(["gfold"], evaluation.evaluation_cases(100, seed=0), seed=0, progress=False)
+    summary = result.controllers["gfold"]["summary"]
+    assert summary["success_rate"] >= 0.99, summary
+    assert summary["propellant_ratio_median"] <= 1.10, summary
+    assert summary["landing_error_mean"] < 1.0, summary

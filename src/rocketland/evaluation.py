@@ -179,18 +179,29 @@ class GuidanceController:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     source: str = "rocketland.guidance.GfoldController"
 
+    settings: dict[str, Any] = field(default_factory=dict)  # guidance ControllerSettings fields
+
     def __post_init__(self) -> None:
         from rocketland.guidance.controller import GfoldController
 
-        self._controller = GfoldController(LandingConfig.from_kwargs(**self.env_kwargs))
+        self.controller = GfoldController(LandingConfig.from_kwargs(**self.env_kwargs), **self.settings)
+        self._fallback_steps = self._solves_before = 0
 
     def reset(self, info: dict[str, Any]) -> None:
         # the state estimate where the env has navigation or vehicle errors on (the guidance
         # sees what a controller may see), else the true state
-        self._controller.reset(info.get("estimate", info["state"]))
+        self.controller.reset(info.get("estimate", info["state"]))
+        self._fallback_steps, self._solves_before = 0, len(self.controller.solve_times_s)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return self._controller.act(info.get("estimate", info["state"]))
+        action = self.controller.act(info.get("estimate", info["state"]))
+        self._fallback_steps += self.controller.phase == "fallback"
+        return action
+
+    def episode_extras(self) -> dict[str, Any]:
+        """The guidance's own account of the episode just flown (:attr:`Episode.extras`)."""
+        return {"solves": len(self.controller.solve_times_s) - self._solves_before,
+                "replans": len(self.controller.replan_log), "fallback_steps": int(self._fallback_steps)}
 
 
 def shipped_policy_path(name: str) -> Path:
@@ -349,13 +360,21 @@ def optimal_propellants(cases: list[dict], env_kwargs: dict | None = None) -> li
 class Episode:
     record: dict[str, Any]
     trajectory: dict[str, np.ndarray]
+    extras: dict[str, Any] = field(default_factory=dict)  # the controller's own account, if any
 
 
-def run_episode(controller: Controller, case: dict, env: gym.Env | None = None,
-                seed: int | None = None) -> Episode:
-    """Fly one case to its end (touchdown, failure or the time limit)."""
+def run_episode(controller: Controller, case: dict | None, env: gym.Env | None = None,
+                seed: int | None = None, on_step: Any = None) -> Episode:
+    """Fly one case to its end (touchdown, failure or the time limit): the one episode loop
+    of the evaluation, the guidance benchmark and imitation's labelled flights.
+
+    ``case = None`` lets the env draw the start from ``seed`` (its own start distribution);
+    ``on_step(obs, action, reward, next_obs, terminated, truncated, info)``, when given, sees
+    every transition (imitation records them with the teacher's labels)."""
     env = env or gym.make(ENV_ID, **controller.env_kwargs)
-    obs, info = env.reset(seed=seed, options={"initial_state": case})
+    obs, info = env.reset(seed=seed, options=None if case is None else {"initial_state": case})
+    if case is None:
+        case = {k: (float(v) if k == "mass" else [float(x) for x in v]) for k, v in info["state"].items()}
     controller.reset(info)
     times, states, actions = [0.0], [_flat_state(info["state"])], []
     sums = dict.fromkeys(REWARD_TERMS, 0.0)
@@ -363,7 +382,10 @@ def run_episode(controller: Controller, case: dict, env: gym.Env | None = None,
     terminated = truncated = False
     while not (terminated or truncated):
         action = np.asarray(controller.act(obs, info), dtype=np.float64)
+        before = obs
         obs, reward, terminated, truncated, info = env.step(action)
+        if on_step is not None:
+            on_step(before, action, reward, obs, terminated, truncated, info)
         steps += 1
         total += reward
         for k, v in info["reward_terms"].items():
@@ -376,9 +398,10 @@ def run_episode(controller: Controller, case: dict, env: gym.Env | None = None,
     else:
         success, success_5m, reason = False, False, "time_limit"
     record = _episode_record(case, states[-1], success, success_5m, reason, info["time"], steps, total, sums)
+    extras = controller.episode_extras() if hasattr(controller, "episode_extras") else {}
     trajectory = {"time": np.asarray(times), "state": np.asarray(states),
                   "action": np.asarray(actions).reshape(-1, 3)}
-    return Episode(record, trajectory)
+    return Episode(record, trajectory, extras)
 
 
 def _flat_state(s: dict) -> np.ndarray:

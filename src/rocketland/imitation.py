@@ -52,55 +52,72 @@ def flight_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
     return [base - i for i in range(count)]
 
 
+class LabelledFlight:
+    """A controller for :func:`rocketland.evaluation.run_episode`: the learner flies (the
+    teacher where there is no learner), the teacher labels every state either way, and
+    ``action_noise`` > 0 adds Gaussian noise of that std to every executed action (clipped to
+    [-1, 1]), so that the labels include the way back from small errors (DART, Laskey et al.
+    2017)."""
+
+    name = "labelled flight"
+
+    def __init__(self, teacher: Any, actor: Actor | None, action_noise: float, rng: np.random.Generator):
+        self.teacher, self.actor, self.action_noise, self.rng = teacher, actor, action_noise, rng
+        self.env_kwargs = teacher.env_kwargs
+        self.label: np.ndarray | None = None
+
+    def reset(self, info: dict[str, Any]) -> None:
+        self.teacher.reset(info)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        self.label = self.teacher.act(obs, info)
+        if self.actor is None:
+            action = self.label
+        else:
+            with torch.no_grad():
+                action = self.actor(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
+        if self.action_noise > 0.0:
+            action = np.clip(action + self.action_noise * self.rng.standard_normal(len(action)),
+                             -1.0, 1.0).astype(np.float32)
+        return action
+
+
 def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
                  actor_state: dict[str, torch.Tensor] | None,
                  hidden_sizes: tuple[int, ...], teacher_settings: dict[str, Any],
                  action_noise: float = 0.0) -> dict[str, Any]:
-    """One landing: the learner flies if ``actor_state`` is given, else the teacher; the
-    teacher labels every state either way. ``action_noise`` > 0 adds Gaussian noise of that
-    standard deviation to every executed action (clipped to [-1, 1]; seeded by ``seed``), so
-    that the labels include the way back from small errors (DART, Laskey et al. 2017).
-    Returns the transitions (the executed action in ``actions``, the teacher's in
-    ``teacher_actions``), ``success`` and ``end_reason``."""
+    """One landing from the env's own start for ``seed``, flown by :class:`LabelledFlight`
+    (the learner if ``actor_state`` is given, else the teacher; noise seeded by ``seed``)
+    through the evaluation's episode loop. Returns the transitions (the executed action in
+    ``actions``, the teacher's in ``teacher_actions``), ``success`` and ``end_reason``."""
     import gymnasium as gym
 
     import rocketland.envs  # noqa: F401  (registers the env in a spawned worker)
-    from rocketland.guidance.controller import GfoldController
+    from rocketland.evaluation import GuidanceController, run_episode
 
     torch.set_num_threads(1)
     env = gym.make(env_id, **env_kwargs)
-    teacher = GfoldController(env.unwrapped.config, **teacher_settings)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     actor = None
     if actor_state is not None:
         actor = Actor(obs_dim, act_dim, hidden_sizes)
         actor.load_state_dict(actor_state)
-    noise_rng = np.random.default_rng([seed, NOISE_STREAM])
-    obs, info = env.reset(seed=seed)
-    teacher.reset(info["state"])
+    teacher = GuidanceController(env_kwargs=env_kwargs, settings=teacher_settings)
+    flight = LabelledFlight(teacher, actor, action_noise, np.random.default_rng([seed, NOISE_STREAM]))
     rows: dict[str, list] = {k: [] for k in ("obs", "actions", "teacher_actions", "rewards",
                                              "next_obs", "terminated")}
-    done = False
-    while not done:
-        label = teacher.act(info["state"])
-        if actor is None:
-            action = label
-        else:
-            with torch.no_grad():
-                action = actor(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
-        if action_noise > 0.0:
-            action = np.clip(action + action_noise * noise_rng.standard_normal(act_dim),
-                             -1.0, 1.0).astype(np.float32)
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        for key, value in (("obs", obs), ("actions", action), ("teacher_actions", label),
+
+    def record(obs, action, reward, next_obs, terminated, truncated, info):
+        for key, value in (("obs", obs), ("actions", action), ("teacher_actions", flight.label),
                            ("rewards", reward), ("next_obs", next_obs),
                            ("terminated", float(terminated))):
             rows[key].append(value)
-        obs, done = next_obs, terminated or truncated
+
+    episode = run_episode(flight, None, env=env, seed=seed, on_step=record)
     env.close()
     out = {k: np.asarray(v, dtype=np.float32) for k, v in rows.items()}
-    out["success"] = bool(info.get("success", False))
-    out["end_reason"] = str(info.get("end_reason", "time_limit"))
+    out["success"] = bool(episode.record["success"])
+    out["end_reason"] = str(episode.record["end_reason"])
     return out
 
 
