@@ -44,3 +44,16 @@ def test_a_bad_base_is_named(tmp_path):
     (tmp_path / "d.toml").write_text('base = 3\n')
     with pytest.raises(ValueError, match="base must be the path"):
         load_config(tmp_path / "d.toml")
+
+
+def test_a_setting_that_is_now_fixed_is_read_when_it_asks_for_what_remains():
+    """Old files (checkpoints, policy records) carry run.deterministic_torch = true and
+    imitation.bc_anneal_steps = 0; asking for the removed behaviour is refused by name."""
+    from rocketland.config import config_from_dict
+
+    cfg = config_from_dict({"run": {"deterministic_torch": True}, "imitation": {"bc_anneal_steps": 0}})
+    assert not hasattr(cfg.run, "deterministic_torch") and not hasattr(cfg.imitation, "bc_anneal_steps")
+    with pytest.raises(ValueError, match="run.deterministic_torch is no longer a setting"):
+        config_from_dict({"run": {"deterministic_torch": False}})
+    with pytest.raises(ValueError, match="imitation.bc_anneal_steps is no longer a setting"):
+        config_from_dict({"imitation": {"bc_anneal_steps": 1000}})

@@ -63,8 +63,6 @@ class RunConfig:
     checkpoint_every: int = _f(100_000, "env steps between checkpoints (0 = only at the end)",
                                lo=0, hi=10**12)
     log_every: int = _f(1_000, "env steps between loss/SPS log rows", lo=1, hi=10**12)
-    deterministic_torch: bool = _f(True, "torch.use_deterministic_algorithms: same seed, "
-                                   "same machine, same result")
     init_policy: str = _f("", "policy file (.json) whose networks start the run instead of a "
                           "random init (a warm start: replay buffer and optimiser start empty; "
                           "its training record is kept); '' = from scratch")
@@ -134,9 +132,6 @@ class ImitationConfig:
         0.4, "weight w of the cloning term in the actor loss during RL, -Q / mean(abs Q) + "
         "w (pi(s) - a_teacher)^2 on a batch of labelled states: TD3+BC's 1/alpha with "
         "Fujimoto & Gu's alpha = 2.5; 0 = pure RL after the imitation phase", lo=0.0, hi=1e9)
-    bc_anneal_steps: int = _f(
-        0, "env steps over which the cloning term fades linearly to 0 (0 = kept throughout)",
-        lo=0, hi=10**12)
     critic_warmup_updates: int = _f(
         5_000, "gradient updates of the critics alone before the actors move: an untrained "
         "critic would pull the cloned policy off", lo=0, hi=10**9)
@@ -163,12 +158,35 @@ class TrainConfig:
         return out
 
 
+# Settings of earlier versions whose one remaining behaviour is now fixed: still read from old
+# config files, checkpoints and policy files' training records when they ask for that
+# behaviour, refused when they ask for the removed one. (section, key) -> (value, why)
+FIXED_SETTINGS = {
+    ("run", "deterministic_torch"): (True, "torch.use_deterministic_algorithms is always on: same "
+                                           "seed, same machine, same result"),
+    ("imitation", "bc_anneal_steps"): (0, "the cloning term is kept throughout RL; no recipe "
+                                          "faded it"),
+}
+
+
+def _drop_fixed(section: str, values: Any) -> Any:
+    if not isinstance(values, dict):
+        return values
+    values = dict(values)
+    for (owner, key), (only, why) in FIXED_SETTINGS.items():
+        if owner == section and key in values:
+            if values.pop(key) != only:
+                raise ValueError(f"{section}.{key} is no longer a setting ({why}); drop the key")
+    return values
+
+
 def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConfig:
     """Build and validate a TrainConfig from a TOML-shaped dict (see module docstring)."""
     allowed = {"preset", "agent", "run", "imitation", "env_kwargs"}
     for key in data:
         if key not in allowed:
             raise ValueError(f"{key}: unknown top-level key; allowed: {', '.join(sorted(allowed))}")
+    data = {**data, **{k: _drop_fixed(k, data[k]) for k in ("run", "imitation") if k in data}}
     agent_values = data.get("agent", {})
     if not isinstance(agent_values, dict):
         raise ValueError("[agent] must be a table")

@@ -85,10 +85,9 @@ def configure_torch(cfg: TrainConfig, device: torch.device, threads: int) -> Non
         import numba
 
         numba.set_num_threads(min(cfg.run.physics_threads, numba.config.NUMBA_NUM_THREADS))
-    if cfg.run.deterministic_torch:
-        if device.type == "cuda":
-            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
+    if device.type == "cuda":
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)  # same seed, same machine, same result
 
 
 def segment_seed(seed: int, segment: int) -> int:

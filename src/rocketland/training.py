@@ -268,16 +268,13 @@ class Trainer(RunBase):
 
     def _teacher_terms(self) -> dict[str, Any]:
         """The update's imitation arguments: critics alone for the first
-        ``critic_warmup_updates``, then a cloning batch with weight ``bc_weight`` (fading to
-        0 over ``bc_anneal_steps`` env steps when set)."""
+        ``critic_warmup_updates``, then a cloning batch with weight ``bc_weight``."""
         im = self.cfg.imitation
         if self.teacher_labels is None:
             return {}
         if self.agent.num_updates < im.critic_warmup_updates:
             return {"update_actor": False}
         weight = im.bc_weight
-        if im.bc_anneal_steps:
-            weight *= max(0.0, 1.0 - self.global_step / im.bc_anneal_steps)
         if weight <= 0.0:
             return {}
         idx = self.rng.integers(0, len(self.teacher_labels["obs"]), size=self.cfg.agent.batch_size)

@@ -45,7 +45,6 @@ from rocketland.guidance.fuel_optimal import (
     get_program,
     solve_fuel_optimal,
 )
-from rocketland.physics.atmosphere import density as air_density
 from rocketland.physics.validation import require_fields
 
 EX = np.array([1.0, 0.0, 0.0])
@@ -113,19 +112,6 @@ class ControllerSettings:
     terminal_lateral_velocity_gain: float = 1.2
     """... and velocity gain (1/s): damping ratio 1.0, so the ~1 s lag of the attitude loop
     does not make it ring (touchdown needs horizontal speed < 1 m/s more than precision)."""
-    state_tilt_shaping: bool = False
-    """Tighten the plan's tilt where the vehicle will be low or in high dynamic pressure
-    (below). Off by default: measured worse on the development seeds (docs/guidance.md)."""
-    low_tilt_deg: float = 3.0
-    tilt_per_metre_deg: float = 0.15
-    """Plan tilt limit low_tilt_deg + tilt_per_metre_deg * height (6 deg at 20 m, 18 deg at
-    100 m), height predicted along the previous plan."""
-    min_aero_tilt_deg: float = 3.0
-    """Floor of the dynamic-pressure tilt limit of the plan (deg)."""
-    aero_compensation: bool = False
-    """Inner loop allocates the commanded force between thrust and the vehicle's own
-    aerodynamic force (the plan stays drag-free). Off by default: measured worse on the
-    development seeds (docs/guidance.md)."""
     attitude_bandwidth: float = 2.0
     """Natural frequency of the attitude PD loop (rad/s)."""
     attitude_damping: float = 0.9
@@ -157,9 +143,6 @@ class ControllerSettings:
             "terminal_velocity_gain": (0.0, 100.0),
             "terminal_lateral_position_gain": (0.0, 100.0),
             "terminal_lateral_velocity_gain": (0.0, 100.0),
-            "low_tilt_deg": (0.0, 45.0),
-            "tilt_per_metre_deg": (0.0, 10.0),
-            "min_aero_tilt_deg": (0.0, 45.0),
             "attitude_bandwidth": (0.0, 100.0),
             "attitude_damping": (0.0, 10.0),
         }, open_low=("resolve_period_s", "touchdown_speed", "terminal_deceleration", "terminal_velocity_gain",
@@ -252,30 +235,6 @@ def _planning_gravity(env_config: Any) -> np.ndarray | None:
     return None
 
 
-def _aero_model(env_config: Any):
-    """The env's physics model when its drag is on (for the inner loop's force allocation)."""
-    forces = _get(env_config, "forces")
-    if forces is not None and not bool(_get(forces, "drag")):
-        return None
-    builder = _get(env_config, "build_model")
-    if not callable(builder):
-        return None
-    try:
-        model = builder()
-    except TypeError:
-        return None
-    return model if hasattr(model, "aero_force_body") else None
-
-
-def nose_to_launch_body(nose: np.ndarray) -> np.ndarray:
-    """A C_ob whose nose (-x_b) points along ``nose`` (roll 0; the aerodynamics of the
-    axisymmetric body do not depend on roll)."""
-    x_b = -np.asarray(nose, dtype=float) / np.linalg.norm(nose)
-    psi = math.asin(float(np.clip(-x_b[2], -1.0, 1.0)))
-    phi = math.atan2(float(x_b[1]), float(x_b[0]))
-    return launch_to_body(np.degrees([phi, psi, 0.0]))
-
-
 def launch_to_body(euler_deg) -> np.ndarray:
     """C_ob = L_x(gamma) L_y(psi) L_z(phi), launch -> body (SPEC section 1)."""
     phi, psi, gamma = np.radians(np.asarray(euler_deg, dtype=float))
@@ -343,7 +302,6 @@ class GfoldController:
             nodes=s.nodes,
             final_time_tolerance_s=0.02,
         )
-        self.aero = _aero_model(env_config) if s.aero_compensation else None
         self.program = get_program(s.nodes)  # built once, shared by every controller
         self.solve_times_s: list[float] = []
         self.reset(None)
@@ -358,8 +316,6 @@ class GfoldController:
         self.landing_epoch = math.nan
         self.phase = "mpc"
         self.last_status = "not_started"
-        self.reference_plan: tuple[Solution, float] | None = None  # (plan, its start time)
-        self._shaped_tilt = True
         # (time, constraint tier or -1 for none, time-to-go, status) of each re-plan
         self.replan_log: list[tuple[float, int, float, str]] = []
         if initial_state is None:
@@ -419,8 +375,6 @@ class GfoldController:
             return None
         self.solve_times_s.append(sol.solve_time_s / max(sol.solves, 1))
         self.last_status = sol.status
-        if sol.feasible and self.reference_plan is None:
-            self.reference_plan = (sol, self.time)
         return sol.tf if sol.feasible else None
 
     def _replan(self, r: np.ndarray, v: np.ndarray, m: float, guess: float) -> None:
@@ -433,11 +387,9 @@ class GfoldController:
             self.phase, self.last_status, self.plan = "fallback", "out_of_propellant", None
             return
         failed = None
-        # constraint tiers, strictest first: the MPC-only shaping constraints (lateral speed
-        # cap, state-dependent tilt limits) are preferences and are dropped before giving up
-        tiers = ((self._lateral_speed_cap, True), (None, True), (None, False))
-        for tier, (cap, shaped) in enumerate(tiers):
-            self._shaped_tilt = shaped
+        # constraint tiers, strictest first: the MPC-only lateral speed cap is a preference
+        # and is dropped before giving up
+        for tier, cap in enumerate((self._lateral_speed_cap, None)):
             edge, sol = self._find_edge(r, v, m, guess, cap)
             if edge is None:
                 failed = sol
@@ -448,7 +400,6 @@ class GfoldController:
                 plan, time_to_go = sol, edge
             self.landing_epoch = self.time + time_to_go
             self.plan, self.plan_start = plan, self.time
-            self.reference_plan = (plan, self.time)
             self.replan_log.append((self.time, tier, time_to_go, plan.status))
             self.phase, self.last_status = "mpc", plan.status
             return
@@ -516,12 +467,6 @@ class GfoldController:
 
         - At most ``max_tilt_deg`` (20 deg).
         - Tightened in the last seconds so the vehicle arrives upright (C1: within 10 deg).
-        - Tightened where the dynamic pressure is high: a body tilted by theta to push
-          sideways at thrust T meets a normal force of about q S C_N theta the other way, so
-          the net lateral force is (T - q S C_N) theta. The inner loop tilts further to make
-          up for it, up to ``command_tilt_deg``; the plan may then count on
-          ``command_tilt * (1 - q S C_N / T)`` only. q at each node is predicted from the
-          previous plan (the drag-free plan's speeds are upper bounds: conservative).
         """
         s = self.settings
         node_times = np.linspace(0.0, tf, s.nodes + 1)
@@ -530,30 +475,7 @@ class GfoldController:
         tilt = s.plan_terminal_tilt_deg + s.tilt_ramp_deg_per_s * np.maximum(
             times_to_go - s.plan_close_time_s, 0.0)
         tilt = np.minimum(tilt, s.max_tilt_deg)
-        if self.reference_plan is not None and self._shaped_tilt and s.state_tilt_shaping:
-            tilt = np.minimum(tilt, self._predicted_state_tilt_limit(node_times))
         return np.cos(np.radians(tilt))
-
-    def _predicted_state_tilt_limit(self, node_times: np.ndarray) -> np.ndarray:
-        """Tilt limits that depend on where the vehicle will be, predicted along the previous
-        plan: ``low_tilt_deg + tilt_per_metre * height`` (lateral work is done high up: near
-        the ground the attitude lag makes large tilts ring), and the dynamic-pressure limit."""
-        s = self.settings
-        plan, start = self.reference_plan
-        elapsed = self.time - start
-        limits = np.empty(node_times.shape)
-        slope = (self.aero.aero.normal_slope * self.aero.vehicle.reference_area
-                 if self.aero is not None else 0.0)
-        for k, t in enumerate(node_times):
-            position, velocity = plan.state_at(elapsed + t)
-            height = max(float(position[1]), 0.0)
-            limit = s.low_tilt_deg + s.tilt_per_metre_deg * height
-            if slope > 0.0:
-                q = 0.5 * air_density(height) * float(velocity @ velocity)
-                usable = 1.0 - q * slope / self.planner_config.thrust_max_n
-                limit = min(limit, max(s.command_tilt_deg * usable, s.min_aero_tilt_deg))
-            limits[k] = limit
-        return limits
 
     def _track_plan(self, r: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
         s = self.settings
@@ -605,35 +527,9 @@ class GfoldController:
             tilt = s.command_tilt_deg
         return limit_tilt(m * accel, math.radians(tilt))
 
-    def _allocate_aero(self, force_cmd: np.ndarray, state: dict[str, Any]) -> np.ndarray:
-        """Thrust vector T such that T + A(T direction) = force_cmd, A the aerodynamic force
-        of the body pointing along T (fixed-point iteration).
-
-        Why: descending engine-first, a body tilted to push sideways meets the airflow at an
-        angle, and its normal force pushes the other way: at 25 kPa it cancels most of the
-        lateral thrust of a 20 deg tilt. Allocating the commanded force through the vehicle's
-        aerodynamic model lets the drag-free plan's accelerations be flown as planned.
-        """
-        v = np.asarray(state["velocity"], dtype=float)
-        altitude = float(state["position"][1])
-        if float(np.linalg.norm(v)) < 1.0:
-            return force_cmd
-        max_tilt = math.radians(self.settings.command_tilt_deg)
-        thrust = force_cmd.copy()
-        for _ in range(3):
-            if np.linalg.norm(thrust) < 1e-6:
-                break
-            c_ob = nose_to_launch_body(thrust)
-            aero = c_ob.T @ self.aero.aero_force_body(c_ob @ v, altitude)
-            updated = limit_tilt(force_cmd - aero, max_tilt)
-            thrust = 0.5 * (thrust + updated)  # damped: the normal force grows with the tilt
-        return thrust
-
     def _attitude_and_throttle(self, thrust_cmd: np.ndarray, state: dict[str, Any],
                                m: float) -> np.ndarray:
         veh, s = self.vehicle, self.settings
-        if self.aero is not None:
-            thrust_cmd = self._allocate_aero(thrust_cmd, state)
         command_norm = float(np.linalg.norm(thrust_cmd))
         direction = (thrust_cmd / command_norm if command_norm > 1e-6
                      else np.array([0.0, 1.0, 0.0]))
