@@ -226,6 +226,7 @@ def test_a_killed_sweep_reruns_to_the_report_of_an_uninterrupted_one(tmp_path, m
 
     import ray
 
+    monkeypatch.setenv("RAY_worker_niceness", "0")  # as rocketland sweep starts its Ray
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # one Ray for both sweeps below
     request.addfinalizer(ray.shutdown)
     assert main(_sweep_args(recipes, killed)) == 0  # the same command again

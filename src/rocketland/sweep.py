@@ -420,6 +420,10 @@ def init_ray(address: str | None, num_cpus: int | None) -> tuple[Any, bool]:
     if address:
         ray.init(address=address, **kwargs)
     else:
+        # Ray starts its workers at nice 15 (RAY_worker_niceness) to keep the driver responsive;
+        # here the workers are the training runs, and at 15 a shared machine's other jobs
+        # starve them (measured: docs/results.md). A value set by the user is kept.
+        os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(num_cpus=num_cpus, **kwargs)
     return ray, True
 
