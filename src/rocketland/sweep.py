@@ -145,7 +145,7 @@ def plan_sweep(recipes: list[str | Path], seeds: list[int], overrides: list[str]
     ``run.num_threads`` at 0 gets ``cpus_per_run``: 0 picks the cores not busy when the run
     starts, and a thread count that depends on the load can change the arithmetic of a run
     started in another sweep attempt."""
-    from rocketland.agents.config import config_from_dict
+    from rocketland.config import config_from_dict
 
     if not recipes:
         raise ValueError("--config: give at least one recipe")
@@ -202,7 +202,7 @@ def _describe(combo: dict[str, Any]) -> str:
 
 def _read_recipe(path: Path) -> dict[str, Any]:
     """The recipe's tables, its ``base`` chain merged in (as ``rocketland train`` reads it)."""
-    from rocketland.agents.config import read_config_tables
+    from rocketland.config import read_config_tables
 
     if not path.is_file():
         raise FileNotFoundError(f"--config {path} does not exist (or is not a file)")
@@ -293,7 +293,7 @@ def train_run(run_dir: str, config: dict[str, Any], tensorboard: bool = True) ->
     """Bring one run to its end: skip it when finished, resume it from its newest checkpoint,
     or start it (removing what a start that died before its first checkpoint left). The
     function a Ray task runs; also callable directly."""
-    from rocketland.agents.config import config_from_dict
+    from rocketland.config import config_from_dict
     from rocketland.training import make_trainer, resume_trainer
 
     path = Path(run_dir)
