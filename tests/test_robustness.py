@@ -373,8 +373,8 @@ def test_vehicle_errors_change_the_physics_not_the_controllers_view():
     p = dist.params[0]
     dry = env.unwrapped.config.vehicle.dry_mass
     assert abs(dist.mass_offset[0]) == pytest.approx(0.1 * dry, rel=1e-12)
-    assert info["state"]["mass"] == pytest.approx(35_000 + dist.mass_offset[0], rel=1e-15)
-    assert info["estimate"]["mass"] == 35_000
+    assert info["true_mass"] == pytest.approx(35_000 + dist.mass_offset[0], rel=1e-15)
+    assert info["estimate"]["mass"] == info["state"]["mass"] == 35_000
     np.testing.assert_array_equal(obs, obs_n)  # the propellant fraction is not changed
     isp_scale = p[kernels.P_EXHAUST_VELOCITY] / env.unwrapped.task.model.params[kernels.P_EXHAUST_VELOCITY]
     assert abs(isp_scale - 1.0) == pytest.approx(0.05, rel=1e-12)
@@ -576,3 +576,120 @@ def test_wind_acts_after_the_compiled_single_env_step_has_run():
         env.step(np.array([0.8, 0.0, 0.0]))
         states.append(env.unwrapped.physics_state)
     assert np.abs(states[1][3:6] - states[0][3:6]).max() > 0.01
+
+
+# -- scenarios in the evaluation and the robustness sweep ---------------------------------------
+def test_batched_and_sequential_evaluation_agree_under_a_scenario():
+    """Each case's disturbances come from its own seed: the vector env and the single env
+    fly the same gusts, biases and noise, bit for bit."""
+    from rocketland import evaluation, robustness
+
+    cases = robustness.scenario_cases(2, 4, "navigation", 3)
+    seeds = robustness.case_seeds(2, 4)
+    policy = robustness.with_disturbances(evaluation.make_controller("ppo"), EVERYTHING)
+    optimal = [4000.0] * 2
+    batched = evaluation.evaluate([policy], cases, progress=False, optimal=optimal, seeds=seeds)
+    sequential = evaluation.evaluate([policy], cases, progress=False, optimal=optimal, seeds=seeds, batched=False)
+    for a, b in zip(batched.controllers["ppo"]["episodes"], sequential.controllers["ppo"]["episodes"], strict=True):
+        assert a == b
+    nominal = evaluation.evaluate([evaluation.make_controller("ppo")], cases, progress=False, optimal=optimal,
+                                  seeds=seeds)
+    assert [e["landing_point"] for e in nominal.controllers["ppo"]["episodes"]] != \
+        [e["landing_point"] for e in batched.controllers["ppo"]["episodes"]]
+
+
+def test_the_guidance_reads_the_state_estimate(monkeypatch):
+    from rocketland import evaluation
+
+    controller = evaluation.GuidanceController()
+    seen = []
+    monkeypatch.setattr(controller._controller, "act", lambda state: seen.append(state) or np.zeros(3))
+    truth, estimate = {"position": np.zeros(3)}, {"position": np.ones(3)}
+    controller.act(np.zeros(24), {"state": truth, "estimate": estimate})
+    controller.act(np.zeros(24), {"state": truth})
+    assert seen == [estimate, truth]
+
+
+def test_wilson_interval_closed_form():
+    from rocketland.robustness import wilson_interval
+
+    low, high = wilson_interval(0, 10)
+    assert low == 0.0 and high == pytest.approx(0.2775, abs=1e-4)
+    low, high = wilson_interval(5, 10)
+    assert (low, high) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    low, high = wilson_interval(20, 20)
+    assert low == pytest.approx(0.8389, abs=1e-4) and high == 1.0
+
+
+def test_conditions_list_the_nominal_case_then_each_level():
+    from rocketland.robustness import conditions
+
+    assert conditions(["wind", "thrust:3", "wind:2"]) == [("nominal", None), ("wind", 1), ("wind", 2),
+                                                          ("wind", 3), ("thrust", 3)]
+    assert len(conditions()) == 1 + 3 * len(SCENARIOS)
+    with pytest.raises(ValueError, match="unknown scenario 'storm'"):
+        conditions(["storm"])
+
+
+def test_robustness_command_writes_its_table_and_refuses_a_foreign_folder(tmp_path, capsys):
+    from rocketland import robustness
+    from rocketland.cli import main
+
+    out = tmp_path / "rob"
+    args = ["robustness", "--controller", "ppo", "--cases", "3", "--scenario", "thrust:2",
+            "--scenario", "initial:3", "--out", str(out), "--quiet", "--no-figures"]
+    assert main(args) == 0
+    data = json_load(out / "robustness.json")
+    assert [c["label"] for c in data["conditions"]] == ["nominal", "thrust:2", "initial:3"]
+    assert data["conditions"][1]["disturbances"] == scenario_kwargs("thrust", 2)
+    row = data["results"]["ppo"]["thrust:2"]
+    assert row["episodes"] == 3 and sum(row["end_reasons"].values()) == 3
+    assert row["success_interval"][0] <= row["success_rate"] <= row["success_interval"][1]
+    assert data["results"]["ppo"]["nominal"]["propellant_ratio_to_nominal"] == 1.0
+    assert "| thrust:2 | ppo |" in (out / "robustness.md").read_text()
+    assert main(args) == 2  # an earlier run: --force needed
+    assert "pass --force" in capsys.readouterr().err
+    assert robustness.check_output_dir(out, force=True) == out
+    (out / "notes.txt").write_text("mine")
+    assert main([*args, "--force"]) == 2
+    assert "not a robustness run's" in capsys.readouterr().err
+    assert main(["robustness", "--scenario", "wind:9", "--out", str(tmp_path / "x")]) == 2
+    assert main(["robustness", "--cases", "0", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+
+
+def test_evaluate_with_a_scenario_records_it(tmp_path):
+    from rocketland.cli import main
+
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--controller", "ppo", "--episodes", "1", "--scenario", "actuator:1",
+                 "--out", str(out), "--quiet", "--no-figures"]) == 0
+    data = json_load(out / "results.json")
+    assert data["scenario"]["name"] == "actuator" and data["scenario"]["level"] == 1
+    assert data["controllers"]["ppo"]["env_kwargs"]["disturbances"] == scenario_kwargs("actuator", 1)
+
+
+def json_load(path):
+    import json
+
+    return json.loads(path.read_text())
+
+
+def test_ppo_trains_with_domain_randomisation_and_evaluates_nominally(tmp_path):
+    from rocketland import evaluation
+    from rocketland.config import config_from_dict
+    from rocketland.ppo_training import PPOTrainer
+
+    dr = {"randomize": {"scenarios": list(SCENARIOS), "levels": [1, 2, 3], "nominal_fraction": 0.25}}
+    cfg = config_from_dict({"agent": {"algo": "ppo", "hidden_sizes": [16, 16], "num_steps": 32,
+                                      "num_minibatches": 2, "update_epochs": 1},
+                            "run": {"total_steps": 512, "num_envs": 16, "eval_every": 512, "eval_episodes": 2,
+                                    "checkpoint_every": 0, "num_threads": 1, "device": "cpu", "seed": 1},
+                            "env_kwargs": {"disturbances": dr}})
+    trainer = PPOTrainer(cfg, tmp_path / "r", progress=False, tensorboard=False)
+    assert trainer.envs._dist.randomize.on and trainer.eval_envs._dist is None  # evaluations: nominal
+    summary = trainer.train()
+    meta = json_load(tmp_path / "r" / "policy.json")
+    assert meta["env_kwargs"]["disturbances"]["randomize"]["scenarios"] == list(SCENARIOS)
+    controller = evaluation.load_policy_controller(summary["policy"])
+    assert "disturbances" not in controller.env_kwargs  # training-only: evaluate flies the nominal rocket

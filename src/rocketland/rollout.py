@@ -36,10 +36,10 @@ def make_vector_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any]) -> g
 
 
 def evaluation_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The training env's kwargs without its start states (a curriculum, a wider box):
-    evaluations during training fly the task's own start distribution (for the rocket,
-    Table 2)."""
-    return {k: v for k, v in env_kwargs.items() if k != "initial"}
+    """The training env's kwargs without its start states (a curriculum, a wider box) and
+    without its disturbances (domain randomisation): evaluations during training fly the
+    task's own start distribution (for the rocket, Table 2) on the nominal rocket."""
+    return {k: v for k, v in env_kwargs.items() if k not in ("initial", "disturbances")}
 
 
 def episode_success(infos: dict[str, Any], i: int) -> bool | None:

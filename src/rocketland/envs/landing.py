@@ -80,8 +80,10 @@ class RocketLandingEnv(gym.Env):
     ``disturbances={...}`` switches on wind, engine, vehicle, navigation and actuator errors, a
     wider start box, or domain randomisation (:mod:`rocketland.envs.disturbances`; all off by
     default). With any of them on, ``info["estimate"]`` is the state as a controller sees it
-    (navigation errors added, the nominal model's mass), the observation is built from it,
-    and every step runs through the batched task.
+    (navigation errors added), the observation is built from it, ``info["true_mass"]`` is the
+    rocket's mass (``info["state"]["mass"]`` stays the nominal model's, dry mass plus
+    propellant left, which a dry-mass error does not change), and every step runs through
+    the batched task.
 
     A step on which the episode goes on is one compiled call (:mod:`rocketland.envs.fast_single`);
     the step that ends it runs through the batched :class:`~rocketland.envs.task.LandingTask`
@@ -224,10 +226,10 @@ class RocketLandingEnv(gym.Env):
         out = {"state": info, "time": self._steps * self.config.dt,
                "propellant_used": float(self._start_mass - self._state[0, 13])}
         if self._dist is not None:
-            # the true mass in "state"; the controllers' view (the nominal model's mass and
-            # the navigation errors) in "estimate"
-            info["mass"] = float(self._dist.true_mass(self._state)[0])
+            # the controllers' view (navigation errors) in "estimate"; "mass" in both is the
+            # nominal model's (dry mass + propellant left), the rocket's own in "true_mass"
             out["estimate"] = self._state_info(self._dist.estimate(self._state, np.array([self._steps])))
+            out["true_mass"] = float(self._dist.true_mass(self._state)[0])
         return out
 
     def _state_info(self, states: np.ndarray) -> dict:
