@@ -603,7 +603,7 @@ def test_the_guidance_reads_the_state_estimate(monkeypatch):
 
     controller = evaluation.GuidanceController()
     seen = []
-    monkeypatch.setattr(controller._controller, "act", lambda state: seen.append(state) or np.zeros(3))
+    monkeypatch.setattr(controller.controller, "act", lambda state: seen.append(state) or np.zeros(3))
     truth, estimate = {"position": np.zeros(3)}, {"position": np.ones(3)}
     controller.act(np.zeros(24), {"state": truth, "estimate": estimate})
     controller.act(np.zeros(24), {"state": truth})
