@@ -238,11 +238,13 @@ def plot_robustness(data: dict[str, Any], path: Path) -> Path:
     for ax, scenario in zip(axes.flat, names, strict=False):
         levels = [0] + [c["level"] for c in data["conditions"] if c["name"] == scenario]
         labels = [NOMINAL] + [c["label"] for c in data["conditions"] if c["name"] == scenario]
-        for controller, table in data["results"].items():
+        count = len(data["results"])
+        for k, (controller, table) in enumerate(data["results"].items()):
             rate = np.array([table[lab]["success_rate"] for lab in labels])
             interval = np.array([table[lab]["success_interval"] for lab in labels])
-            ax.errorbar(levels, 100 * rate, yerr=100 * np.abs(interval.T - rate), marker="o", capsize=3,
-                        label=controller)
+            dodge = 0.06 * (k - 0.5 * (count - 1))  # side by side, so the intervals stay apart
+            ax.errorbar(np.array(levels) + dodge, 100 * rate, yerr=100 * np.abs(interval.T - rate), marker="o",
+                        capsize=3, label=controller)
         ax.set_title(scenario)
         ax.set_xticks(levels)
         ax.set_xlabel("severity level (0 = nominal)")
@@ -253,7 +255,9 @@ def plot_robustness(data: dict[str, Any], path: Path) -> Path:
     for ax in axes[:, 0]:
         ax.set_ylabel("C1 success (%)")
     axes.flat[0].legend(fontsize=8, loc="lower left")
-    fig.suptitle(f"C1 under disturbances ({data['cases']} cases per condition, seed {data['seed']})")
+    fig.suptitle(f"C1 under disturbances ({data['cases']} cases per condition, seed {data['seed']}; "
+                 "bars: 95 % Wilson intervals)")
+    fig.tight_layout()
     return _save(fig, path)
 
 
