@@ -49,12 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from rocketland import evaluation, plots
 
     # every check before any case is flown
-    if not 1 <= args.episodes <= evaluation.MAX_EPISODES:
-        raise ValueError(f"--episodes must be in [1, {evaluation.MAX_EPISODES}], got {args.episodes}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_run_options("--episodes", args.episodes, args.seed, args.workers)
     if args.policy_env and not args.policy:
         raise ValueError("--policy-env applies to --policy files")
     scenario = None
@@ -90,6 +85,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(str(p) for p in paths['figures'])}")
     print(f"results: {paths['json']}, {paths['csv']} ({time.perf_counter() - start:.0f} s)")
     return 0
+
+
+def check_run_options(count_flag: str, count: int, seed: int, workers: int | None) -> None:
+    """The case count, seed and worker count of an evaluating command, or a ValueError
+    naming the flag and its range."""
+    from rocketland import evaluation
+
+    if not 1 <= count <= evaluation.MAX_EPISODES:
+        raise ValueError(f"{count_flag} must be in [1, {evaluation.MAX_EPISODES}], got {count}")
+    if seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {seed}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
 
 
 def load_controllers(names: list[str] | None, policies: list, policy_env: bool = False) -> list:

@@ -39,16 +39,11 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rocketland import evaluation, robustness
-    from rocketland.commands.evaluate import load_controllers
+    from rocketland import robustness
+    from rocketland.commands.evaluate import check_run_options, load_controllers
 
     # every check before any case is flown
-    if not 1 <= args.cases <= evaluation.MAX_EPISODES:
-        raise ValueError(f"--cases must be in [1, {evaluation.MAX_EPISODES}], got {args.cases}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_run_options("--cases", args.cases, args.seed, args.workers)
     plan = robustness.conditions(args.scenario)
     out = robustness.check_output_dir(args.out, args.force)
     controllers = load_controllers(args.controller, args.policy)
