@@ -57,7 +57,7 @@ def with_disturbances(controller: Any, disturbances: dict[str, Any] | None) -> A
         return controller
     kwargs = {**controller.env_kwargs, "disturbances": disturbances}
     if isinstance(controller, evaluation.GuidanceController):
-        return evaluation.GuidanceController(name=controller.name, env_kwargs=kwargs, source=controller.source)
+        return dataclasses.replace(controller, env_kwargs=kwargs)  # a new planner, same settings
     if isinstance(controller, evaluation.PolicyController):
         copy = dataclasses.replace(controller, env_kwargs=kwargs)
         if getattr(controller, "_row_exact", None) is not None:
