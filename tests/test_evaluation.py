@@ -210,3 +210,34 @@ def test_shipped_names_say_how_each_policy_was_made():
             or bool(training["config"].get("imitation", {}).get("teacher"))
         assert name.endswith(evaluation.IMITATION_MARK) == taught, name
         assert evaluation.load_policy_controller(path).name == name
+
+
+def test_a_field_policy_is_evaluated_with_the_field_it_was_trained_on(tmp_path):
+    """The "field" observation reads the tracking field whose shape the training reward sets:
+    the evaluation env must show the policy the same numbers as its training env did, and
+    still score with the paper's reward."""
+    import shutil
+
+    from rocketland.envs import LandingConfig, LandingTask
+
+    source = evaluation.shipped_policy_path("ppo")
+    meta = json.loads(source.read_text())
+    reward = dict(meta["env_kwargs"]["reward"])
+    reward.update(tracking_horizontal_ratio=0.35, tracking_horizontal_cap=0.4, attitude_target_max_tilt_deg=30.0)
+    meta["env_kwargs"]["reward"] = reward
+    shutil.copy(source.with_suffix(".safetensors"), tmp_path / "p.safetensors")
+    meta["weights"] = "p.safetensors"
+    (tmp_path / "p.json").write_text(json.dumps(meta))
+    controller = evaluation.load_policy_controller(tmp_path / "p.json")
+
+    trained = LandingTask(LandingConfig.from_kwargs(**meta["env_kwargs"]))
+    judged = LandingTask(LandingConfig.from_kwargs(**controller.env_kwargs))
+    paper = LandingTask(LandingConfig(observation="field"))
+    states = paper.sample_initial_state(np.random.default_rng(3))[None, :]
+    states[:, 0] += 150.0  # a sideways offset: the field's cap and tilt limit matter
+    prev = np.zeros((1, 3))
+    np.testing.assert_array_equal(judged.observe(states, prev), trained.observe(states, prev))
+    assert not np.array_equal(paper.observe_field_errors(states), trained.observe_field_errors(states))
+    # the score: every reward weight is the paper's
+    for key in ("tracking", "tracking_reward", "attitude_tilt", "attitude_rate", "success", "fail", "fuel"):
+        assert getattr(judged.config.reward, key) == getattr(paper.config.reward, key)

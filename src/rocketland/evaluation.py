@@ -218,6 +218,13 @@ TRAINING_ONLY_KEYS = ("reward", "initial", "failure", "max_episode_steps", "dist
 # the evaluation env there is refused, unless --policy-env (policy_env=True) flies it in its own.
 JUDGE_FIELDS = ("dt", "substeps", "vehicle", "forces", "aero", "site", "success")
 POLICY_ENV_MARK = "+policy-env"  # suffix of a controller flown in its own file's env
+# The "field" observation holds the velocity error to the tracking field and the offset from
+# the field's thrust direction, whose shape the reward table sets: a field policy is evaluated
+# with its own field. The paper's reward puts no weight on the terms these keys shape, so the
+# score is the same as without them.
+FIELD_SHAPE_KEYS = ("tracking_deceleration", "tracking_touchdown_speed", "tracking_horizontal_ratio",
+                    "tracking_horizontal_min_time", "tracking_horizontal_cap", "attitude_target_time",
+                    "attitude_target_max_tilt_deg")
 
 
 def policy_env_differences(env_kwargs: dict[str, Any]) -> list[str]:
@@ -251,7 +258,8 @@ def load_policy_controller(path: str | Path, name: str | None = None,
     with the differences listed, unless ``policy_env`` (``--policy-env``): then it flies the
     file's own env (its reward, start ranges, failure limits and time limit still the
     evaluation's) and the result says so. Training-only entries (reward, initial-state
-    curriculum, failure limits, time limit) are ignored."""
+    curriculum, failure limits, time limit) are ignored, except the shape of the tracking
+    field that a ``"field"`` observation reads (:data:`FIELD_SHAPE_KEYS`)."""
     from rocketland.agents import load_policy
 
     path = Path(path)
@@ -280,6 +288,10 @@ def load_policy_controller(path: str | Path, name: str | None = None,
                          "(the results then say so)")
     env_kwargs = {k: v for k, v in file_kwargs.items()
                   if k == "observation" or (policy_env and k not in TRAINING_ONLY_KEYS)}
+    if file_kwargs.get("observation") == "field" and isinstance(file_kwargs.get("reward"), dict):
+        shape = {k: v for k, v in file_kwargs["reward"].items() if k in FIELD_SHAPE_KEYS}
+        if shape:
+            env_kwargs["reward"] = shape
     task = LandingTask(LandingConfig.from_kwargs(**env_kwargs))
     if task.obs_dim != policy.obs_dim:
         raise ValueError(f"policy file {path}: obs_dim {policy.obs_dim} does not match the "
