@@ -276,8 +276,12 @@ def test_shipped_policies_keep_only_their_observation_mode():
         if name == "gfold":
             continue
         c = evaluation.make_controller(name)
-        mode = json.loads(evaluation.shipped_policy_path(name).read_text())["env_kwargs"]["observation"]
-        assert c.env_kwargs == {"observation": mode} and not c.policy_env
+        file_kwargs = json.loads(evaluation.shipped_policy_path(name).read_text())["env_kwargs"]
+        kept = {"observation": file_kwargs["observation"]}
+        if kept["observation"] == "field":  # and the field's shape, which that observation reads
+            kept["reward"] = {k: v for k, v in file_kwargs["reward"].items() if k in evaluation.FIELD_SHAPE_KEYS}
+        assert c.env_kwargs == kept and not c.policy_env
+        assert set(c.env_kwargs.get("reward", {})) <= set(evaluation.FIELD_SHAPE_KEYS)
 
 
 @pytest.mark.parametrize("env_kwargs, difference", [
