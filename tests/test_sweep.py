@@ -173,6 +173,23 @@ def test_runs_listed_by_hand_are_grouped_by_configuration(tmp_path):
 
 # --- the sweep, killed and rerun --------------------------------------------------------------
 
+def _descendants(pid: int) -> list[int]:
+    """Every process under ``pid`` (children first found through /proc's parent links)."""
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    found, frontier = [], [pid]
+    while frontier:
+        children = [p for p, parent in parents.items() if parent in frontier]
+        found += children
+        frontier = children
+    return found
+
+
 def _state(out: Path) -> dict[str, str]:
     return {d.parent.name + "/" + d.name: sweep.run_state(d)[0] for d in sorted((out / "runs").glob("*/seed*"))}
 
@@ -205,7 +222,14 @@ def test_a_killed_sweep_reruns_to_the_report_of_an_uninterrupted_one(tmp_path, m
                 break
             time.sleep(0.05)
         assert proc.poll() is None, f"the sweep ended before it could be killed: {proc.stderr.read()}"
-        os.kill(proc.pid, signal.SIGKILL)  # the sweep process alone, as a crash would
+        # the sweep and every process under it (Ray's raylet and workers run in sessions of
+        # their own) at once, as a crash of the machine would: a worker left alive a moment
+        # longer could finish the run that is between checkpoints
+        for pid in [*_descendants(proc.pid), proc.pid]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         proc.wait(30)
     finally:
         try:  # then whatever Ray left of that sweep (its session only)
