@@ -47,10 +47,8 @@ def main() -> int:
     t0 = time.perf_counter()
     episodes = [evaluation.run_episode(controller, case) for case in cases]
     wall = time.perf_counter() - t0
-    records = [e.record for e in episodes]
-    for record, optimum in zip(records, evaluation.optimal_propellants(cases), strict=True):
-        record["optimal_propellant_kg"] = optimum
-        record["propellant_ratio"] = record["propellant_kg"] / optimum
+    records = [evaluation.with_optimum(e.record, optimum)
+               for e, optimum in zip(episodes, evaluation.optimal_propellants(cases), strict=True)]
     summary = evaluation.summarize(records)
     solves = np.array(controller.controller.solve_times_s) * 1e3
     replans = sum(e.extras["replans"] for e in episodes)

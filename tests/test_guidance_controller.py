@@ -41,9 +41,8 @@ def fly(case: dict, **env_kwargs) -> tuple[dict, dict]:
     """The guidance baseline on ``case`` through the evaluation's one episode loop: the
     episode's record with its fuel ratio, and the controller's own account."""
     episode = evaluation.run_episode(evaluation.GuidanceController(env_kwargs=env_kwargs), case)
-    optimum = evaluation.optimal_propellants([case], env_kwargs)[0]
-    return {**episode.record, "fuel_ratio": episode.record["propellant_kg"] / optimum,
-            "optimal_propellant_kg": optimum}, episode.extras
+    record = evaluation.with_optimum(episode.record, evaluation.optimal_propellants([case], env_kwargs)[0])
+    return {**record, "fuel_ratio": record["propellant_ratio"]}, episode.extras
 
 
 def test_euler_convention_matches_spec():

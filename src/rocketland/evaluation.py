@@ -416,6 +416,15 @@ def run_episode(controller: Controller, case: dict | None, env: gym.Env | None =
     return Episode(record, trajectory, extras)
 
 
+def with_optimum(record: dict[str, Any], optimum: float) -> dict[str, Any]:
+    """``record`` with the case's fuel optimum and its propellant's ratio to it (nan where no
+    landing is feasible)."""
+    record["optimal_propellant_kg"] = optimum
+    record["propellant_ratio"] = (record["propellant_kg"] / optimum
+                                  if math.isfinite(optimum) and optimum > 0 else math.nan)
+    return record
+
+
 def _flat_state(s: dict) -> np.ndarray:
     return np.concatenate([s["position"], s["velocity"], s["euler_deg"], s["angular_velocity"], [s["mass"]]])
 
@@ -707,10 +716,7 @@ def evaluate(controllers: list[Controller | str], cases: list[dict], *, seed: in
         for i, episode in enumerate(episodes[controller.name]):
             rec = episode.record
             rec["case"] = i
-            rec["optimal_propellant_kg"] = optimal[i]
-            rec["propellant_ratio"] = (rec["propellant_kg"] / optimal[i]
-                                       if math.isfinite(optimal[i]) and optimal[i] > 0 else math.nan)
-            records.append(rec)
+            records.append(with_optimum(rec, optimal[i]))
             trajs.append(episode.trajectory)
         out[controller.name] = {"source": getattr(controller, "source", ""),
                                 "env_kwargs": controller.env_kwargs,
