@@ -14,6 +14,8 @@ from hypothesis import strategies as st
 
 import rocketland  # noqa: F401  (registers the env)
 from rocketland.envs import ENV_ID, LandingConfig, RocketLandingEnv, make_vector_env
+from rocketland.envs.config import TOUCHDOWN_SPEED, TRACKING_DECELERATION
+from rocketland.envs.reward import tracking_term
 from rocketland.envs.task import LandingTask
 from rocketland.physics.constants import STANDARD_GRAVITY
 
@@ -287,23 +289,17 @@ def test_render_rgb_array():
     assert img.std() > 0  # something was drawn
 
 
-def test_shaping_is_off_by_default_and_a_potential_difference_when_on():
+def test_the_removed_shaping_term_is_read_only_at_its_no_op_value():
+    """The potential-based shaping term is gone: an old file that names it switched off reads
+    as the paper's reward; one that asks for it is refused by name."""
     env = RocketLandingEnv()
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(3))
-    assert info["reward_terms"]["shaping"] == 0.0
-    k, tau, gamma = 0.1, 12.0, 0.99
-    env = RocketLandingEnv(reward={"shaping": k, "shaping_time_constant": tau, "shaping_gamma": gamma})
-    _, info0 = env.reset(seed=0)
-
-    def potential(state):
-        v_ref = -np.asarray(state["position"]) / tau - np.array([0.0, 1.0, 0.0])
-        return -k * np.linalg.norm(np.asarray(state["velocity"]) - v_ref)
-
-    _, reward, _, _, info1 = env.step(np.array([0.5, 0.1, -0.1]))
-    expected = gamma * potential(info1["state"]) - potential(info0["state"])
-    assert info1["reward_terms"]["shaping"] == pytest.approx(expected, rel=1e-9)
-    assert sum(info1["reward_terms"].values()) == pytest.approx(reward, rel=1e-12)
+    assert "shaping" not in info["reward_terms"]
+    old = RocketLandingEnv(reward={"shaping": 0.0, "shaping_time_constant": 12.0, "shaping_gamma": 0.99})
+    assert old.config == env.config
+    with pytest.raises(ValueError, match=r"reward\.shaping is no longer a setting.*reward\.shaping = 0\.1"):
+        RocketLandingEnv(reward={"shaping": 0.1})
 
 
 def test_optional_flight_time_limit_is_a_failure_and_off_by_default():
@@ -363,9 +359,8 @@ def test_attitude_term_is_tilt_and_rate():
 def test_tracking_field_is_a_constant_deceleration_profile_reaching_the_ground_at_v_td():
     """Flying v_y = v_track_y(y) exactly is a constant deceleration a that arrives at y = 0
     with speed v_td after t_go = (sqrt(v_td^2 + 2 a y0) - v_td) / a (closed form)."""
-    a, v_td, y0 = 7.0, 1.5, 2000.0
-    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking_deceleration": a,
-                                                         "tracking_touchdown_speed": v_td}))
+    a, v_td, y0 = TRACKING_DECELERATION, TOUCHDOWN_SPEED, 2000.0
+    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking": 0.01}))
 
     def vy(y):
         return task.tracking_velocity(np.array([[0.0, y, 0.0] + [0.0] * 11]))[0, 1]
@@ -416,14 +411,13 @@ def test_tracking_reward_is_a_bounded_income_relative_to_the_field_speed():
     independently; on the field it pays k_r, a hover pays almost nothing, and the same 5 m/s
     error costs more near the pad (slow field) than high up (fast field)."""
     k_r, s0, c, a, v_td = 1.0, 2.0, 0.1, 9.0, 1.0
-    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking_reward": k_r, "tracking_reward_speed_floor": s0,
-                                                         "tracking_reward_relative": c}))
+    task = LandingTask(LandingConfig.from_kwargs(reward={"tracking_reward": k_r}))
     states = np.zeros((4, 14))
     states[:, 1] = [2000.0, 2000.0, 10.0, 10.0]
     v_high = -np.sqrt(v_td**2 + 2 * a * 2000.0)
     v_low = -np.sqrt(v_td**2 + 2 * a * 10.0)
     states[:, 4] = [v_high, v_high + 5.0, v_low + 5.0, 0.0]  # on, 5 off high, 5 off low, hover
-    income = task.tracking_term(states, task.tracking_velocity(states))
+    income = tracking_term(task.config.reward, states=states, v_track=task.tracking_velocity(states))
     expected = k_r * np.exp(-np.array([0.0, 5.0, 5.0, -v_low]) / (s0 + c * np.array([-v_high, -v_high,
                                                                                         -v_low, -v_low])))
     np.testing.assert_allclose(income, expected, rtol=1e-12)
@@ -448,9 +442,11 @@ def test_tracking_horizontal_weight_scales_only_the_sideways_error():
     states[2, 5] += 4.0 * 0.8
     scale = 2.0 + 0.1 * np.linalg.norm(v_track)
     errors = np.array([0.0, 4.0, w * 4.0])
-    np.testing.assert_allclose(weighted.tracking_term(states), -k_t * errors + np.exp(-errors / scale), rtol=1e-12)
-    np.testing.assert_allclose(iso.tracking_term(states)[1], iso.tracking_term(states)[2], rtol=1e-12)
-    np.testing.assert_allclose(weighted.tracking_term(states)[:2], iso.tracking_term(states)[:2], rtol=1e-12)
+    weighted_term = tracking_term(weighted.config.reward, states=states)
+    iso_term = tracking_term(iso.config.reward, states=states)
+    np.testing.assert_allclose(weighted_term, -k_t * errors + np.exp(-errors / scale), rtol=1e-12)
+    np.testing.assert_allclose(iso_term[1], iso_term[2], rtol=1e-12)
+    np.testing.assert_allclose(weighted_term[:2], iso_term[:2], rtol=1e-12)
     with pytest.raises(ValueError, match="tracking_horizontal_weight"):
         LandingConfig.from_kwargs(reward={"tracking_horizontal_weight": -1.0})
 

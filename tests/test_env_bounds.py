@@ -128,7 +128,7 @@ EDGES = {
     ("vehicle", "length"): [40.0, 1000.0],
     (None, "dt"): [1e-3, 0.1, 1.0],
     (None, "observation"): ["extended", "paper", "field"],
-    ("reward", "shaping"): [0.0, 1e3],
+    ("reward", "tracking_reward"): [0.0, 1e3],
     ("reward", "tracking"): [0.0, 1e3],
     ("reward", "attitude_rate"): [0.0, 1e3],
 }

@@ -10,13 +10,14 @@ import pytest
 import rocketland  # noqa: F401  (registers the env)
 from rocketland.envs import make_vector_env
 from rocketland.envs.config import LandingConfig
+from rocketland.envs.reward import failure_price, terminal_term
 from rocketland.envs.task import END_REASONS, FIELD_OBS_DIM, LandingTask
 
 
 def test_failure_price_follows_the_end_reason():
     task = LandingTask(LandingConfig.from_kwargs(reward={"fail": 50.0, "fail_by_reason": {"tilt_limit": 300.0}}))
     codes = np.array([END_REASONS.index(r) for r in ("tilt_limit", "landed_too_fast", "out_of_bounds")])
-    assert task.failure_price(codes).tolist() == [300.0, 50.0, 50.0]
+    assert failure_price(task.config.reward, codes).tolist() == [300.0, 50.0, 50.0]
 
 
 def test_unknown_failure_reason_is_refused_with_the_allowed_list():
@@ -46,12 +47,13 @@ def test_touchdown_horizontal_weight_grades_sideways_speed_harder():
     states = np.zeros((1, 14))
     states[0, 6] = 1.0
     states[0, 3:6] = [1.5, -1.0, 0.0]  # on the pad at 1.5 m/s sideways
-    kwargs = {"touchdown_bonus": 100.0, "touchdown_bonus_speed_scale": 2.0, "tracking_touchdown_speed": 1.0}
+    kwargs = {"touchdown_bonus": 100.0, "touchdown_bonus_speed_scale": 2.0}
     plain = LandingTask(LandingConfig.from_kwargs(reward=kwargs))
     weighted = LandingTask(LandingConfig.from_kwargs(reward={**kwargs, "touchdown_horizontal_weight": 2.0}))
     done = np.array([True])
-    bonus_plain = plain.terminal_term(states, done, done)[0]
-    bonus_weighted = weighted.terminal_term(states, done, done)[0]
+    bonus_plain = terminal_term(plain.config.reward, states=states, terminated=done, touchdown=done)[0]
+    bonus_weighted = terminal_term(weighted.config.reward, states=states, terminated=done,
+                                          touchdown=done)[0]
     assert bonus_plain == pytest.approx(100.0 * np.exp(-0.5 * (1.5 / 2.0) ** 2))
     assert bonus_weighted == pytest.approx(100.0 * np.exp(-0.5 * (3.0 / 2.0) ** 2))
 

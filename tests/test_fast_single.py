@@ -15,7 +15,7 @@ N = 3
 LOW = {"low_start_fraction": 1.0, "low_start_altitude": (20.0, 120.0)}
 GENEROUS = {"zone_half_width": 1e4, "zone_half_width_strict": 1e4, "max_vertical_speed": 1e3,
             "max_horizontal_speed": 1e3, "max_attitude_error_deg": 180.0}
-ALL_TERMS = {"shaping": 0.3, "tracking": 0.05, "tracking_reward": 0.2, "tracking_horizontal_weight": 3.0,
+ALL_TERMS = {"tracking": 0.05, "tracking_reward": 0.2, "tracking_horizontal_weight": 3.0,
              "touchdown_bonus": 20.0, "attitude_tilt": 0.1, "attitude_rate": 0.05,
              "attitude_target_time": 2.0, "terminal_velocity": 0.5, "terminal_position": 0.1}
 CASES = {

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from rocketland.agents.config import AgentConfig, PPOConfig, agent_config
-from rocketland.fields import apply_values, setting, validate
+from rocketland.fields import Retired, apply_values, setting, validate
 
 _f = setting  # short: it declares every field below
 
@@ -37,6 +37,10 @@ class RunConfig:
     """How a training run is driven: environment, length, logging, evaluation, checkpoints."""
 
     section: ClassVar[str] = "run"
+    retired: ClassVar[dict[str, Retired]] = {
+        "deterministic_torch": Retired("torch.use_deterministic_algorithms is always on: same seed, "
+                                       "same machine, same result", keeps=(True,)),
+    }
 
     env_id: str = _f("rocketland/RocketLanding-v0", "the task of this project")
     seed: int = _f(0, "explicit seed: every random number of a run derives from it",
@@ -84,6 +88,9 @@ class ImitationConfig:
     """
 
     section: ClassVar[str] = "imitation"
+    retired: ClassVar[dict[str, Retired]] = {
+        "bc_anneal_steps": Retired("the cloning term is kept throughout RL; no recipe faded it", keeps=(0,)),
+    }
 
     teacher: str = _f("", "'' = no teacher (pure RL, as the paper); 'gfold' = the guidance "
                       "baseline of rocketland.guidance", choices=TEACHERS)
@@ -158,35 +165,12 @@ class TrainConfig:
         return out
 
 
-# Settings of earlier versions whose one remaining behaviour is now fixed: still read from old
-# config files, checkpoints and policy files' training records when they ask for that
-# behaviour, refused when they ask for the removed one. (section, key) -> (value, why)
-FIXED_SETTINGS = {
-    ("run", "deterministic_torch"): (True, "torch.use_deterministic_algorithms is always on: same "
-                                           "seed, same machine, same result"),
-    ("imitation", "bc_anneal_steps"): (0, "the cloning term is kept throughout RL; no recipe "
-                                          "faded it"),
-}
-
-
-def _drop_fixed(section: str, values: Any) -> Any:
-    if not isinstance(values, dict):
-        return values
-    values = dict(values)
-    for (owner, key), (only, why) in FIXED_SETTINGS.items():
-        if owner == section and key in values:
-            if values.pop(key) != only:
-                raise ValueError(f"{section}.{key} is no longer a setting ({why}); drop the key")
-    return values
-
-
 def config_from_dict(data: dict[str, Any], algo: str | None = None) -> TrainConfig:
     """Build and validate a TrainConfig from a TOML-shaped dict (see module docstring)."""
     allowed = {"preset", "agent", "run", "imitation", "env_kwargs"}
     for key in data:
         if key not in allowed:
             raise ValueError(f"{key}: unknown top-level key; allowed: {', '.join(sorted(allowed))}")
-    data = {**data, **{k: _drop_fixed(k, data[k]) for k in ("run", "imitation") if k in data}}
     agent_values = data.get("agent", {})
     if not isinstance(agent_values, dict):
         raise ValueError("[agent] must be a table")

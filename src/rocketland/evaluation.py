@@ -24,11 +24,10 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from rocketland.envs import ENV_ID, LandingConfig, LandingTask
+from rocketland.envs import ENV_ID, TERM_NAMES, LandingConfig, LandingTask, RewardParams
 
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
-REWARD_TERMS = ("success", "fail", "fuel", "position", "velocity", "angle",  # the paper's
-                "shaping", "tracking", "terminal", "attitude")  # optional, off by default
+REWARD_TERMS = TERM_NAMES  # the paper's six, then the training terms (off by default)
 # "ppo" learned alone; the "-dagger" files are imitation clones of the guidance baseline
 # (configs/imitation/), a named baseline, not learning alone
 SHIPPED_POLICIES = ("ppo", "sd3-dagger", "td3-dagger", "ddpg-dagger")
@@ -222,8 +221,7 @@ POLICY_ENV_MARK = "+policy-env"  # suffix of a controller flown in its own file'
 # the field's thrust direction, whose shape the reward table sets: a field policy is evaluated
 # with its own field. The paper's reward puts no weight on the terms these keys shape, so the
 # score is the same as without them.
-FIELD_SHAPE_KEYS = ("tracking_deceleration", "tracking_touchdown_speed", "tracking_horizontal_ratio",
-                    "tracking_horizontal_min_time", "tracking_horizontal_cap", "attitude_target_time",
+FIELD_SHAPE_KEYS = ("tracking_horizontal_ratio", "tracking_horizontal_cap", "attitude_target_time",
                     "attitude_target_max_tilt_deg")
 
 
@@ -289,7 +287,8 @@ def load_policy_controller(path: str | Path, name: str | None = None,
     env_kwargs = {k: v for k, v in file_kwargs.items()
                   if k == "observation" or (policy_env and k not in TRAINING_ONLY_KEYS)}
     if file_kwargs.get("observation") == "field" and isinstance(file_kwargs.get("reward"), dict):
-        shape = {k: v for k, v in file_kwargs["reward"].items() if k in FIELD_SHAPE_KEYS}
+        shape = {k: v for k, v in file_kwargs["reward"].items()
+                 if k in FIELD_SHAPE_KEYS or k in RewardParams.retired}  # retired: refused unless no-op
         if shape:
             env_kwargs["reward"] = shape
     task = LandingTask(LandingConfig.from_kwargs(**env_kwargs))

@@ -1,16 +1,25 @@
 """Settings as dataclass fields that carry their allowed range and the reason for their default.
 
 ``setting(default, reason, lo=, hi=, choices=)`` declares a field; :func:`apply_values` sets
-fields from a TOML table, :func:`validate` checks a whole dataclass, and every error names the
-field (``section.name``) and what is allowed. :func:`field_docs` renders the rows of the
-tables in ``docs/agents.md``. Every config dataclass of the agents and of the training run
-uses this one style; a dataclass names its TOML table in a ``section`` class attribute.
+fields from a TOML table, :func:`validate` checks a whole dataclass (frozen ones too), and
+every error names the field (``section.name``) and what is allowed. :func:`field_docs` renders
+the rows of the tables in ``docs/agents.md``. The config dataclasses of the agents, the
+training run and the reward use this one style; a dataclass names its TOML table in a
+``section`` class attribute.
+
+Settings of earlier versions are read through one mechanism, :class:`Retired`: a dataclass
+lists them in a ``retired`` class attribute, and :func:`drop_retired` (called by
+:func:`apply_values`) takes them out of a table before it is applied: old config files,
+checkpoints and the training records of policy files keep loading, and a value that asks for
+behaviour that is gone is refused by name.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
+import warnings
 from dataclasses import field
 from typing import Any
 
@@ -21,6 +30,8 @@ def setting(default: Any, reason: str, *, lo: float | None = None, hi: float | N
     meta = {"reason": reason, "lo": lo, "hi": hi, "choices": choices, "paper": paper}
     if isinstance(default, (list, tuple)):
         return field(default_factory=lambda: tuple(default), metadata=meta)
+    if isinstance(default, dict):
+        return field(default_factory=lambda: dict(default), metadata=meta)
     return field(default=default, metadata=meta)
 
 
@@ -35,7 +46,11 @@ def allowed(f: dataclasses.Field) -> str:
 
 
 def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
-    """Type-check and range-check one value; returns it normalised (e.g. list -> tuple)."""
+    """Type-check and range-check one value; returns it normalised (e.g. list -> tuple).
+
+    A tuple of floats (a vector) keeps its default's length, each entry range-checked; a
+    tuple of integers (layer widths) may have any length; a dict is only checked to be one
+    (its owner checks the entries)."""
     name = f"{section}.{f.name}"
     m = f.metadata
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
@@ -43,6 +58,19 @@ def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be true or false, got {value!r}")
         return value
+    if isinstance(default, dict):
+        if not isinstance(value, dict):
+            raise ValueError(f"{name} must be a table, got {value!r}")
+        return value
+    if isinstance(default, tuple) and default and isinstance(default[0], float):
+        lo, hi = m.get("lo"), m.get("hi")
+        ok = not isinstance(value, str) and hasattr(value, "__len__") and len(value) == len(default)
+        ok = ok and all(isinstance(v, numbers.Real) and not isinstance(v, bool) and not math.isnan(v)
+                        and (lo is None or v >= lo) and (hi is None or v <= hi) for v in value)
+        if not ok:
+            raise ValueError(f"{name} must be a list of {len(default)} numbers, each {allowed(f)}, "
+                             f"got {value!r}")
+        return tuple(float(v) for v in value)
     if isinstance(default, tuple):
         if not isinstance(value, (list, tuple)) or (not value and default):
             raise ValueError(f"{name} must be a non-empty list of integers {allowed(f)}")
@@ -53,13 +81,14 @@ def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
                                  f"{allowed(f)}")
         return tuple(value)
     if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:
                 raise ValueError(f"{name} must be an integer {allowed(f)}, got {value!r}")
+        value = int(value)
     elif isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{name} must be a number {allowed(f)}, got {value!r}")
         value = float(value)
         if math.isnan(value):
@@ -77,15 +106,74 @@ def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
 
 def validate(cfg: Any, section: str | None = None) -> None:
     """Raise ValueError naming the first field of the dataclass ``cfg`` whose value is of the
-    wrong type or range (``section``: the TOML table it came from, default ``cfg.section``)."""
+    wrong type or range (``section``: the TOML table it came from, default ``cfg.section``);
+    valid values are stored normalised (a frozen dataclass too: call it from
+    ``__post_init__``)."""
     section = section or type(cfg).section
     for f in dataclasses.fields(cfg):
-        setattr(cfg, f.name, check_value(section, f, getattr(cfg, f.name)))
+        object.__setattr__(cfg, f.name, check_value(section, f, getattr(cfg, f.name)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Retired:
+    """A setting of an earlier version, still found in old files.
+
+    Attributes:
+        why: what became of it (named in the warning or the refusal).
+        keeps: values that asked for what now always happens: dropped without a word.
+        ignores: values that asked for a way of computing that is gone while the result is
+            the same up to rounding: dropped with a DeprecationWarning.
+        becomes: the setting that replaced it; its value moves there (with a
+            DeprecationWarning) unless that setting is given too.
+    Any other value is refused with a ValueError naming the setting.
+    """
+
+    why: str
+    keeps: tuple = ()
+    ignores: tuple = ()
+    becomes: str = ""
+
+    def accepts(self, value: Any, values: tuple) -> bool:
+        # True == 1 in Python: a bool is matched only by a bool
+        return any((type(value) is bool) == (type(v) is bool) and value == v for v in values)
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def drop_retired(section: str, values: dict[str, Any], retired: dict[str, Retired]) -> dict[str, Any]:
+    """``values`` (a table) without the settings of ``retired`` (see :class:`Retired`)."""
+    found = [key for key in retired if key in values]
+    if not found:
+        return values
+    values = dict(values)
+    dropped = []
+    for key in found:
+        spec, value = retired[key], values.pop(key)
+        if spec.becomes:
+            if spec.becomes not in values:
+                values[spec.becomes] = value
+            dropped.append(f"{section}.{key}: {spec.why}")
+        elif spec.accepts(value, spec.ignores):
+            dropped.append(f"{section}.{key}: {spec.why}")
+        elif not spec.accepts(value, spec.keeps):
+            kept = " or ".join(_toml(v) for v in (*spec.keeps, *spec.ignores)) or "no value"
+            raise ValueError(f"{section}.{key} is no longer a setting: {spec.why}. Old files are read "
+                             f"where they say {kept}; {section}.{key} = {_toml(value)} asks for what "
+                             f"is gone: drop the key")
+    if dropped:
+        warnings.warn("ignored: " + "; ".join(dropped), DeprecationWarning, stacklevel=3)
+    return values
 
 
 def apply_values(section: str, cfg: Any, values: dict[str, Any]) -> Any:
+    """Set the fields of ``cfg`` from a table (its retired settings dropped first)."""
     if not isinstance(values, dict):
         raise ValueError(f"[{section}] must be a table")
+    values = drop_retired(section, values, getattr(type(cfg), "retired", {}))
     fields = {f.name: f for f in dataclasses.fields(cfg)}
     for key, value in values.items():
         if key not in fields:
@@ -104,4 +192,5 @@ def field_docs(cls: type) -> list[tuple[str, Any, str, str]]:
     return rows
 
 
-__all__ = ["allowed", "apply_values", "check_value", "field_docs", "setting", "validate"]
+__all__ = ["Retired", "allowed", "apply_values", "check_value", "drop_retired", "field_docs", "setting",
+           "validate"]

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from rocketland.fields import apply_values, setting, validate
+from rocketland.fields import Retired, apply_values, setting, validate
 
 _f = setting  # short: it declares every field below
 
@@ -25,36 +24,15 @@ SD3_ACTION_SELECTIONS = ("higher_critic", "first_actor")
 PRESETS = ("paper", "sb3")
 
 
-# AgentConfig keys of earlier versions, still read from old config files, checkpoints and the
-# training records of policy files: key -> what became of it
-LEGACY_AGENT_KEYS = {
-    "fused_update": "the hand-written update was removed; every update uses autograd",
-    "batched_pair_targets": "SD3 always computes both pairs' targets together",
-    "train_precision": "replaced by agent.precision",
-    "target_precision": "replaced by agent.precision",
+# AgentConfig settings of earlier versions, still read from old config files, checkpoints and
+# the training records of policy files (rocketland.fields.Retired)
+RETIRED_AGENT_SETTINGS = {
+    "fused_update": Retired("the hand-written update was removed; every update uses autograd",
+                            keeps=(False,), ignores=(True,)),
+    "batched_pair_targets": Retired("SD3 always computes both pairs' targets together", keeps=(True,)),
+    "train_precision": Retired("replaced by agent.precision", becomes="precision"),
+    "target_precision": Retired("replaced by agent.precision", ignores=("auto", "bf16", "fp32")),
 }
-
-
-def upgrade_agent_values(values: dict[str, Any]) -> dict[str, Any]:
-    """Drop the keys of :data:`LEGACY_AGENT_KEYS` with a DeprecationWarning; an old
-    ``train_precision`` becomes ``precision`` unless that is given too. ``batched_pair_targets
-    = false`` (the authors' sequential order, removed) is refused."""
-    values = dict(values)
-    found = [key for key in LEGACY_AGENT_KEYS if key in values]
-    if not found:
-        return values
-    if values.get("batched_pair_targets") is False:
-        raise ValueError("agent.batched_pair_targets = false is no longer supported: SD3 computes "
-                         "both pairs' targets together; drop the key")
-    precision = values.get("train_precision")
-    for key in found:
-        values.pop(key)
-    if "precision" not in values and precision is not None:
-        values["precision"] = precision
-    warnings.warn("agent." + ", agent.".join(found) + ": ignored ("
-                  + "; ".join(f"{k}: {LEGACY_AGENT_KEYS[k]}" for k in found) + ")",
-                  DeprecationWarning, stacklevel=3)
-    return values
 
 
 @dataclass
@@ -62,6 +40,7 @@ class AgentConfig:
     """Hyperparameters of DDPG / TD3 / SD3. Defaults = the paper's Table 3 where it gives a value."""
 
     section: ClassVar[str] = "agent"
+    retired: ClassVar[dict[str, Retired]] = RETIRED_AGENT_SETTINGS
 
     algo: str = _f("sd3", "the paper's method", choices=ALGOS)
     # --- paper Table 3 -------------------------------------------------------------------
@@ -220,11 +199,11 @@ def agent_config(values: dict[str, Any], algo: str | None = None,
         agent = apply_values("agent", PPOConfig(), values)
     else:
         agent = preset(preset_name or "paper", algo)
-        apply_values("agent", agent, upgrade_agent_values(values))
+        apply_values("agent", agent, values)
     agent.algo = algo
     validate(agent)
     return agent
 
 
-__all__ = ["ALGOS", "OFF_POLICY_ALGOS", "PRESETS", "SD3_ACTION_SELECTIONS", "AgentConfig", "PPOConfig",
-           "agent_config", "preset", "upgrade_agent_values"]
+__all__ = ["ALGOS", "OFF_POLICY_ALGOS", "PRESETS", "RETIRED_AGENT_SETTINGS", "SD3_ACTION_SELECTIONS",
+           "AgentConfig", "PPOConfig", "agent_config", "preset"]

@@ -13,6 +13,7 @@ from rocketland.envs.config import (
     SuccessCriteria,
 )
 from rocketland.envs.landing import RocketLandingEnv
+from rocketland.envs.reward import TERM_NAMES, TERMS
 from rocketland.envs.task import END_REASONS, LandingTask
 from rocketland.envs.vector import RocketLandingVectorEnv
 
@@ -50,6 +51,8 @@ __all__ = [
     "RocketLandingEnv",
     "RocketLandingVectorEnv",
     "SuccessCriteria",
+    "TERMS",
+    "TERM_NAMES",
     "make_vector_env",
     "register_envs",
 ]

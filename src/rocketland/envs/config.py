@@ -9,18 +9,44 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from rocketland.envs.disturbances import Disturbances
+from rocketland.fields import Retired, drop_retired, setting, validate
 from rocketland.physics import AeroParams, ForceModel, LaunchSite, VehicleParams
 from rocketland.physics.validation import require_fields, require_in_range
 
+_f = setting  # short: it declares the fields of SuccessCriteria, FailureLimits and RewardParams
+
 OBSERVATION_MODES = ("extended", "paper", "field")
-# the ways an episode can end without C1 (names of rocketland.envs.task.END_REASONS)
-FAILURE_REASONS = ("landed_outside_zone", "landed_too_fast", "landed_tilted", "tilt_limit",
-                   "out_of_bounds", "tumbling", "out_of_propellant", "flight_time_limit",
-                   "non_finite_state")
+END_REASONS = (
+    "",  # still flying
+    "landed",
+    "landed_outside_zone",
+    "landed_too_fast",
+    "landed_tilted",
+    "tilt_limit",
+    "out_of_bounds",
+    "tumbling",
+    "out_of_propellant",
+    "flight_time_limit",
+    "time_limit",
+    "non_finite_state",  # the integrated state diverged (non-finite or beyond the envelope)
+)
+# the ways an episode can end without C1 (fail_by_reason may price each apart)
+FAILURE_REASONS = tuple(r for r in END_REASONS if r not in ("", "landed", "time_limit"))
+
+# The shape of the reward's tracking field where no recipe ever chose another value (the knobs
+# are retired: RewardParams.retired; rocketland.envs.reward reads these):
+TRACKING_DECELERATION = 9.0  # m/s^2, a of v_y = -sqrt(v_td^2 + 2 a y): 658 kN at 35 t, 88 % of
+#   full thrust, so the field can be flown with margin for tilt
+TOUCHDOWN_SPEED = 1.0  # m/s, v_td: the field's descent speed at the pad, half of C1's 2 m/s; also
+#   the touchdown velocity (0, -v_td, 0) the terminal term grades against
+HORIZONTAL_MIN_TIME = 3.0  # s, tau_min: floor of the field's horizontal time constant near the ground
+INCOME_SPEED_FLOOR = 2.0  # m/s, s0 of the income's scale s0 + c |v_track| (C1's vertical limit)
+INCOME_RELATIVE = 0.1  # c: far out a 10 % error is one scale, near the pad 2 m/s
 
 # Physical bounds of a start state (sampled from InitialStateRanges or set exactly with
 # reset(options={"initial_state": ...})); a start outside them is refused, naming the field.
@@ -159,16 +185,19 @@ class SuccessCriteria:
     of Table 1 and Figure 5), reported beside C1.
     """
 
-    zone_half_width: float = 10.0
-    zone_half_width_strict: float = 5.0
-    max_vertical_speed: float = 2.0
-    max_horizontal_speed: float = 1.0
-    max_attitude_error_deg: float = 10.0
+    section: ClassVar[str] = "success"
+
+    zone_half_width: float = _f(10.0, "m, C1's zone: |x|, |z| <= 10 m", lo=0.0, hi=1e4, paper=True)
+    zone_half_width_strict: float = _f(5.0, "m, the 10 m x 10 m square of Table 1 and Figure 5",
+                                       lo=0.0, hi=1e4, paper=True)
+    max_vertical_speed: float = _f(2.0, "m/s, C1 (Table 1's 2.5 m/s is looser)", lo=0.0, hi=1e3,
+                                   paper=True)
+    max_horizontal_speed: float = _f(1.0, "m/s, C1", lo=0.0, hi=1e3, paper=True)
+    max_attitude_error_deg: float = _f(10.0, "deg, C1, each Euler angle error", lo=0.0, hi=180.0,
+                                       paper=True)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"zone_half_width": (0.0, 1e4), "zone_half_width_strict": (0.0, 1e4),
-                              "max_vertical_speed": (0.0, 1e3), "max_horizontal_speed": (0.0, 1e3),
-                              "max_attitude_error_deg": (0.0, 180.0)})
+        validate(self)
 
 
 @dataclass(frozen=True)
@@ -176,142 +205,126 @@ class FailureLimits:
     """When an episode ends early as a failure (paper: "excessive attitude angle or deviation
     from the landing zone"; the paper gives no numbers).
 
-    Attributes:
-        max_tilt_deg: |phi + 90| or |psi| beyond this is a loss of control. 45 deg: far
-            outside any useful landing attitude, yet recoverable attitudes are never cut off.
-        max_horizontal_distance: m, |x| or |z| beyond this leaves the allowed region (3x the
-            largest start offset).
-        max_altitude: m, climbing above this leaves the region (1 km above the start).
-        max_angular_rate: rad/s, any body rate beyond this is a tumble.
-        max_flight_time: s, a landing burn still airborne after this long has failed
-            (terminated with R_fail, end reason "flight_time_limit"). Off (inf) by default:
-            the paper has no such rule and the registration's time limit truncates instead.
-            A finite value removes the bootstrapped value of loitering, which a learner
-            otherwise finds before it finds a landing (docs/results.md).
+    ``max_flight_time`` is off (inf) by default: the paper has no such rule and the
+    registration's time limit truncates instead. A finite value ends an episode still airborne
+    after that long with R_fail (end reason "flight_time_limit"), which removes the
+    bootstrapped value of loitering that a learner otherwise finds before it finds a landing
+    (docs/results.md).
     """
 
-    max_tilt_deg: float = 45.0
-    max_horizontal_distance: float = 1500.0
-    max_altitude: float = 3500.0
-    max_angular_rate: float = 2.0
-    max_flight_time: float = math.inf
+    section: ClassVar[str] = "failure"
+
+    max_tilt_deg: float = _f(
+        45.0, "|phi + 90| or |psi| beyond this is a loss of control: far outside any useful "
+        "landing attitude, yet recoverable attitudes are never cut off", lo=1.0, hi=89.0)
+    max_horizontal_distance: float = _f(
+        1500.0, "m, |x| or |z| beyond this leaves the region (3x the largest start offset)",
+        lo=1.0, hi=1e6)
+    max_altitude: float = _f(3500.0, "m, climbing above this leaves the region (1 km above the "
+                             "start)", lo=1.0, hi=1e6)
+    max_angular_rate: float = _f(2.0, "rad/s, any body rate beyond this is a tumble", lo=0.01,
+                                 hi=100.0)
+    max_flight_time: float = _f(math.inf, "s, a landing burn still airborne after this long has "
+                                "failed; inf = off", lo=0.0, hi=math.inf)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"max_tilt_deg": (1.0, 89.0), "max_horizontal_distance": (1.0, 1e6),
-                              "max_altitude": (1.0, 1e6), "max_angular_rate": (0.01, 100.0)})
+        validate(self)
         if not (self.max_flight_time == math.inf or 0.0 < self.max_flight_time <= 1e6):
-            raise ValueError(f"FailureLimits.max_flight_time must be in (0, 1e6] s or inf, "
+            raise ValueError(f"failure.max_flight_time must be in (0, 1e6] s or inf, "
                              f"got {self.max_flight_time!r}")
 
 
 @dataclass(frozen=True)
 class RewardParams:
-    """Constants of the reward of paper section 2.3.3 (the paper gives none).
+    """Constants of the reward's terms (:mod:`rocketland.envs.reward`, where each term's
+    formula and reason are); a field belongs to the term of :data:`~rocketland.envs.reward.TERMS`
+    that names it.
 
-    ``R = R_success + R_fail + R_fuel + R_pos + R_vel + R_angle`` with
-    ``R_fuel = -lambda_fuel |T|/Isp`` per step, ``R_pos = lambda_pos/3 sum_i N(r_i; sigma_i)``,
-    ``R_vel = lambda_vel cos(theta_v)``, ``R_angle = lambda_angle/3 sum N(angle error; sigma)``
-    where N is the Gaussian density ``exp(-e^2/2 sigma^2)/(sqrt(2 pi) sigma)`` (position in m,
-    angles in degrees).
+    The paper's reward (section 2.3.3; the paper gives no constants) is
+    ``R = R_success + R_fail + R_fuel + R_pos + R_vel + R_angle``. How its values were chosen:
+    the terminal terms dominate (an episode is ~200 steps), and hovering must not pay. Hovering
+    upright over the pad earns at most R_pos + R_angle = 0.10 + 0.048 per step while its fuel
+    term at hover thrust (~343 kN) costs 1.5e-4 * 343e3/345 = 0.149 per step, so the net is
+    <= 0: the dense terms guide, they never make loitering better than landing. Full thrust
+    costs 0.33 per step.
 
-    How the values were chosen: the terminal terms dominate (an episode is ~200 steps), and
-    hovering must not pay. Hovering upright over the pad earns at most R_pos + R_angle =
-    0.10 + 0.048 per step while its fuel term at hover thrust (~343 kN) costs
-    1.5e-4 * 343e3/345 = 0.149 per step, so the net is <= 0: the dense terms guide, they never
-    make loitering better than landing. Full thrust costs 0.33 per step.
-
-    The paper's reward cannot tell a 200 m/s impact from a 3 m/s one (both pay -lambda_fail),
-    so it gives a learner no gradient towards a soft touchdown. ``shaping > 0`` adds the term
-    ``R_shaping = gamma Phi(s') - Phi(s)`` with ``Phi(s) = -k |v - v_ref(r)|``, the reference
-    velocity field ``v_ref = -r/tau - v_td y_hat`` flying straight at the pad and slowing with
-    the distance. It is potential-based shaping (Ng, Harada & Russell 1999) except that Phi is
-    also evaluated at the terminal state, which adds a terminal reward Phi(s_T) grading how
-    close to the reference a touchdown or a crash was. Off by default (the env's reward is the
-    paper's); the training presets switch it on and say so.
-
-    ``tracking > 0`` adds ``R_tracking = -k_t |v - v_track(r)|`` every step, a velocity field
-    that can be flown and that reaches the ground: vertically the constant-deceleration
-    profile ``v_y = -sqrt(v_td^2 + 2 a y)`` (touching down at ``v_td`` after
-    ``t_go = (sqrt(v_td^2 + 2 a y) - v_td) / a``), horizontally ``v_h = -r_h / tau_h`` with
-    ``tau_h = max(c t_go, tau_min)`` so that the offset is flown out before the last metres,
-    its magnitude capped at ``cap |v_y|`` (a learner that lags behind the field is not asked
-    for a flat, high-tilt dash; near the pad the field is vertical).
-    Unlike the potential-based term it does not telescope, so hovering costs ``k_t |v_track|``
-    per step and an early crash cannot undercut a landing. ``terminal_velocity`` and
-    ``terminal_position`` grade the state an episode ends in (touchdown or failure), which the
-    paper's flat ``lambda_fail`` does not: ``-c_v |v_T - (0, -v_td, 0)| - c_r |(x_T, z_T)|``.
-    ``tracking_reward > 0`` pays instead (or as well) a bounded income
-    ``R = k_r exp(-|v - v_track| / (s0 + c |v_track|))`` per step: with penalties only, every
-    step costs, so ending an episode early (a crash at 15 m/s instead of braking through the
-    last seconds) is what a learner finds first; an income in [0, k_r] makes every step flown
-    on the field worth having, and the relative scale makes the last seconds, where the field
-    asks for a few m/s and C1 is decided, as sharp as the first ones. The field always
-    descends (at least ``v_td``), so the income cannot be farmed by hovering: a hover at
-    height y is ``sqrt(v_td^2 + 2 a y)`` off the field. Both tracking terms measure the error
-    as ``sqrt(e_y^2 + w^2 |e_h|^2)`` with ``w = tracking_horizontal_weight``: the field's
-    speed is mostly vertical, so with ``w = 1`` a sideways lag that leaves the rocket tens of
-    metres off at the last hundred metres (where the field's cap no longer lets it close)
-    costs little while it can still be flown out.
-    ``touchdown_bonus`` pays ``lambda_td exp(-|v_T - (0, -v_td, 0)|^2 / 2 sigma_v^2 -
-    |(x_T, z_T)|^2 / 2 sigma_r^2)`` at every touchdown: partial credit for a near miss of C1,
-    where the binary ``lambda_success`` gives none until the first success is found.
-    ``attitude_tilt`` and ``attitude_rate`` add ``R_attitude = -k_tilt theta - k_rate |omega|``
-    (tilt of the body axis from the vertical in rad, body rates in rad/s), as in Gaudet et
-    al.'s 6-DOF landing reward: they keep a learner from buying horizontal acceleration with
-    tilts it cannot stop. With ``attitude_target_time`` tau_a > 0, theta is instead the angle
-    between the body axis and the thrust direction that would steer onto the field,
-    ``(v_track - v)/tau_a + g y_hat`` tilted at most ``attitude_target_max_tilt_deg``: the
-    attitude loop then gets a direct signal, instead of one through two more integrations
-    (tilt -> horizontal velocity -> position).
+    The training terms (``tracking``, ``terminal``, ``attitude``; ``fail_by_reason``) are off
+    by default, so the env's reward is the paper's; the shipped training recipes switch them
+    on and say so (``configs/``, ``docs/results.md``).
     """
 
-    success: float = 100.0  # lambda_success: paid once when C1 holds at touchdown
-    fail: float = 50.0  # lambda_fail: paid once when the episode ends without C1
-    fuel: float = 1.5e-4  # lambda_fuel, per (N / s of Isp) per step
-    position: float = 35.0  # lambda_pos: max R_pos = 35/3 * sum 1/(sqrt(2 pi) sigma_i) = 0.102
-    position_sigma: tuple[float, float, float] = (100.0, 500.0, 100.0)  # m, sigma_x, y, z
-    velocity: float = 0.05  # lambda_vel: max 0.05 per step when flying straight at the pad
-    angle: float = 0.6  # lambda_angle: max 0.048 per step when upright
-    angle_sigma_deg: tuple[float, float, float] = (5.0, 5.0, 5.0)  # sigma_phi, psi, gamma
-    # -- optional shaping, NOT in the paper (off by default; see docs/model.md section 7) --
-    shaping: float = 0.0  # k, per m/s of velocity error; 0 reproduces the paper's reward
-    shaping_time_constant: float = 12.0  # s, tau of the reference velocity field -r/tau
-    shaping_touchdown_speed: float = 1.0  # m/s, descent speed the field asks for at the pad
-    shaping_gamma: float = 0.99  # discount of the potential difference (the agents' gamma)
-    # -- optional velocity-field tracking and graded terminal terms, NOT in the paper (off by
-    #    default; the training configs switch them on, docs/results.md) --
-    tracking: float = 0.0  # per (m/s of |v - v_track(r)|) per step, paid as a penalty
-    tracking_deceleration: float = 9.0  # m/s^2, a of the vertical profile v^2 = v_td^2 + 2 a y
-    tracking_touchdown_speed: float = 1.0  # m/s, v_td: descent speed the field asks at the pad
-    tracking_horizontal_ratio: float = 0.5  # c: horizontal time constant = c * vertical time to go
-    tracking_horizontal_min_time: float = 3.0  # s, floor of that time constant near the ground
-    tracking_horizontal_cap: float = 0.25  # |v_h| <= cap |v_y| of the field: never flatter than ~14 deg
-    tracking_horizontal_weight: float = 1.0  # w: error |v - v_track| counts horizontal m/s w times
-    #   (sqrt(e_y^2 + w^2 |e_h|^2)); 1 = isotropic. The vertical field speed dominates |v_track|
-    #   high up, so an isotropic error lets a 10 m/s sideways lag cost little (docs/model.md 7)
-    tracking_reward: float = 0.0  # k_r, per step: bounded income k_r exp(-|v - v_track| / s(v_track))
-    tracking_reward_speed_floor: float = 2.0  # m/s, s0 of s = s0 + c |v_track| (C1's vertical limit)
-    tracking_reward_relative: float = 0.1  # c: far out a 10 % error is one scale, near the pad 2 m/s
-    touchdown_bonus: float = 0.0  # lambda_td: graded bonus at any touchdown (see below)
-    touchdown_bonus_speed_scale: float = 2.0  # m/s, sigma_v of that bonus (C1's vertical limit)
-    touchdown_bonus_miss_scale: float = 10.0  # m, sigma_r of that bonus (C1's zone half-width)
-    touchdown_horizontal_weight: float = 1.0  # w_td: the touchdown bonus and terminal_velocity
-    #   measure the speed error as sqrt(dv_y^2 + w_td^2 |dv_h|^2); C1 allows 2 m/s vertically but
-    #   only 1 m/s sideways, so with w_td = 1 a touchdown at 1.5 m/s sideways keeps most of the bonus
-    attitude_tilt: float = 0.0  # per rad of tilt from upright per step, paid as a penalty
-    attitude_rate: float = 0.0  # per rad/s of body rate |omega| per step, paid as a penalty
-    attitude_target_time: float = 0.0  # s, tau_a > 0: tilt is measured from the field's thrust
-    #   direction (v_track - v)/tau_a + g y_hat instead of from the vertical; 0 = vertical
-    attitude_target_max_tilt_deg: float = 20.0  # that direction is kept within this of vertical
-    terminal_velocity: float = 0.0  # per m/s of |v_T - (0, -v_td, 0)| when an episode ends
-    terminal_position: float = 0.0  # per m of horizontal miss |(x_T, z_T)| when an episode ends
-    # -- optional separate failure prices, NOT in the paper (empty by default: every failure
-    #    pays ``fail``) --
-    fail_by_reason: dict[str, float] = field(default_factory=dict)
-    #   end reason -> price paid instead of ``fail`` when an episode ends that way (e.g.
-    #   {tilt_limit = 300}): with one price for every failure, a learner that cannot yet land
-    #   softly tips over on purpose as readily as it touches down hard; a dearer airborne
-    #   failure keeps the cheaper, informative failure (a touchdown) the one it finds
+    section: ClassVar[str] = "reward"
+    # settings of earlier versions, still read from old policy files and run records
+    retired: ClassVar[dict[str, Retired]] = {
+        **{name: Retired("the potential-based shaping term was removed; no shipped recipe used it and "
+                         "the tracking term took its place (docs/results.md)", keeps=(value,))
+           for name, value in (("shaping", 0.0), ("shaping_time_constant", 12.0),
+                               ("shaping_touchdown_speed", 1.0), ("shaping_gamma", 0.99))},
+        "tracking_deceleration": Retired("fixed at envs.config.TRACKING_DECELERATION = 9 m/s^2",
+                                         keeps=(TRACKING_DECELERATION,)),
+        "tracking_touchdown_speed": Retired("fixed at envs.config.TOUCHDOWN_SPEED = 1 m/s", keeps=(TOUCHDOWN_SPEED,)),
+        "tracking_horizontal_min_time": Retired("fixed at envs.config.HORIZONTAL_MIN_TIME = 3 s",
+                                                keeps=(HORIZONTAL_MIN_TIME,)),
+        "tracking_reward_speed_floor": Retired("fixed at envs.config.INCOME_SPEED_FLOOR = 2 m/s",
+                                               keeps=(INCOME_SPEED_FLOOR,)),
+        "tracking_reward_relative": Retired("fixed at envs.config.INCOME_RELATIVE = 0.1", keeps=(INCOME_RELATIVE,)),
+    }
+
+    # -- the paper's terms --
+    success: float = _f(100.0, "lambda_success: paid once when C1 holds at touchdown", lo=0.0, hi=1e6,
+                        paper=True)
+    fail: float = _f(50.0, "lambda_fail: paid once when the episode ends without C1", lo=0.0, hi=1e6,
+                     paper=True)
+    fuel: float = _f(1.5e-4, "lambda_fuel, per (N / s of Isp) per step: at hover thrust it costs more "
+                     "than position and angle can pay", lo=0.0, hi=1e6, paper=True)
+    position: float = _f(35.0, "lambda_pos: max R_pos = 35/3 * sum 1/(sqrt(2 pi) sigma_i) = 0.102",
+                         lo=0.0, hi=1e6, paper=True)
+    position_sigma: tuple[float, float, float] = _f((100.0, 500.0, 100.0), "m, sigma_x, y, z",
+                                                    lo=1e-6, hi=1e6, paper=True)
+    velocity: float = _f(0.05, "lambda_vel: max 0.05 per step when flying straight at the pad",
+                         lo=0.0, hi=1e6, paper=True)
+    angle: float = _f(0.6, "lambda_angle: max 0.048 per step when upright", lo=0.0, hi=1e6, paper=True)
+    angle_sigma_deg: tuple[float, float, float] = _f((5.0, 5.0, 5.0), "deg, sigma_phi, psi, gamma",
+                                                     lo=1e-6, hi=1e6, paper=True)
+    fail_by_reason: dict[str, float] = _f(
+        {}, "end reason -> price paid instead of fail when an episode ends that way (e.g. "
+        "{tilt_limit = 150}); empty = every failure pays fail")
+    # -- tracking: velocity-field tracking (and the field the attitude target and the "field"
+    #    observation read) --
+    tracking: float = _f(0.0, "k_t, per (m/s of |v - v_track(r)|) per step, paid as a penalty",
+                         lo=0.0, hi=1e3)
+    tracking_reward: float = _f(0.0, "k_r, per step: bounded income k_r exp(-|v - v_track| / s(v_track))",
+                                lo=0.0, hi=1e3)
+    tracking_horizontal_weight: float = _f(
+        1.0, "w: the error |v - v_track| counts horizontal m/s w times (sqrt(e_y^2 + w^2 |e_h|^2)); "
+        "1 = isotropic", lo=0.0, hi=1e3)
+    tracking_horizontal_ratio: float = _f(
+        0.5, "c: the field's horizontal time constant = c * its vertical time to go", lo=0.01, hi=100.0)
+    tracking_horizontal_cap: float = _f(
+        0.25, "|v_h| <= cap |v_y| of the field: never flatter than ~76 deg from the horizontal",
+        lo=0.0, hi=1e6)
+    # -- terminal: graded end state and touchdown bonus --
+    terminal_velocity: float = _f(0.0, "c_v, per m/s of |v_T - (0, -v_td, 0)| when an episode ends",
+                                  lo=0.0, hi=1e3)
+    terminal_position: float = _f(0.0, "c_r, per m of horizontal miss |(x_T, z_T)| when an episode "
+                                  "ends", lo=0.0, hi=1e3)
+    touchdown_bonus: float = _f(0.0, "lambda_td: graded bonus at any touchdown", lo=0.0, hi=1e6)
+    touchdown_bonus_speed_scale: float = _f(2.0, "m/s, sigma_v of that bonus (C1's vertical limit)",
+                                            lo=1e-3, hi=1e3)
+    touchdown_bonus_miss_scale: float = _f(10.0, "m, sigma_r of that bonus (C1's zone half-width)",
+                                           lo=1e-3, hi=1e4)
+    touchdown_horizontal_weight: float = _f(
+        1.0, "w_td: the bonus and terminal_velocity count the sideways speed error w_td times; C1 "
+        "allows 2 m/s down but 1 m/s sideways", lo=0.0, hi=1e3)
+    # -- attitude --
+    attitude_tilt: float = _f(0.0, "k_tilt, per rad of tilt per step, paid as a penalty", lo=0.0, hi=1e3)
+    attitude_rate: float = _f(0.0, "k_rate, per rad/s of body rate |omega| per step, paid as a penalty",
+                              lo=0.0, hi=1e3)
+    attitude_target_time: float = _f(
+        0.0, "s, tau_a > 0: tilt is measured from the field's thrust direction (v_track - v)/tau_a "
+        "+ g y_hat instead of from the vertical; 0 = vertical", lo=0.0, hi=1e3)
+    attitude_target_max_tilt_deg: float = _f(20.0, "that direction is kept within this of vertical",
+                                             lo=0.0, hi=89.0)
 
     @property
     def uses_tracking_field(self) -> bool:
@@ -322,40 +335,12 @@ class RewardParams:
                 or (attitude_on and self.attitude_target_time > 0.0))
 
     def __post_init__(self) -> None:
-        owner = "RewardParams"
-        require_fields(self, {"shaping": (0.0, 1e3), "shaping_time_constant": (0.1, 1e3),
-                              "shaping_touchdown_speed": (0.0, 100.0), "shaping_gamma": (0.0, 1.0),
-                              "tracking": (0.0, 1e3), "tracking_deceleration": (0.1, 100.0),
-                              "tracking_touchdown_speed": (0.0, 100.0),
-                              "tracking_horizontal_ratio": (0.01, 100.0),
-                              "tracking_horizontal_min_time": (0.01, 1e3),
-                              "tracking_horizontal_cap": (0.0, 1e6),
-                              "tracking_horizontal_weight": (0.0, 1e3),
-                              "tracking_reward": (0.0, 1e3), "tracking_reward_speed_floor": (1e-3, 1e3),
-                              "tracking_reward_relative": (0.0, 10.0),
-                              "attitude_tilt": (0.0, 1e3), "attitude_rate": (0.0, 1e3),
-                              "touchdown_bonus": (0.0, 1e6), "touchdown_bonus_speed_scale": (1e-3, 1e3),
-                              "touchdown_bonus_miss_scale": (1e-3, 1e4),
-                              "touchdown_horizontal_weight": (0.0, 1e3),
-                              "attitude_target_time": (0.0, 1e3),
-                              "attitude_target_max_tilt_deg": (0.0, 89.0),
-                              "terminal_velocity": (0.0, 1e3), "terminal_position": (0.0, 1e3),
-                              **dict.fromkeys(("success", "fail", "fuel", "position", "velocity", "angle"),
-                                              (0.0, 1e6))})
-        if not isinstance(self.fail_by_reason, dict):
-            raise ValueError(f"{owner}.fail_by_reason must be a table of end reason -> price, "
-                             f"got {self.fail_by_reason!r}")
+        validate(self)
         for reason, price in self.fail_by_reason.items():
             if reason not in FAILURE_REASONS:
-                raise ValueError(f"{owner}.fail_by_reason: unknown end reason {reason!r}; "
+                raise ValueError(f"reward.fail_by_reason: unknown end reason {reason!r}; "
                                  f"allowed: {', '.join(FAILURE_REASONS)}")
-            _require(owner, f"fail_by_reason[{reason}]", price, 0.0, 1e6)
-        for name in ("position_sigma", "angle_sigma_deg"):
-            values = getattr(self, name)
-            if len(values) != 3:
-                raise ValueError(f"{owner}.{name} must have 3 entries, got {values!r}")
-            for i, v in enumerate(values):
-                _require(owner, f"{name}[{i}]", v, 1e-6, 1e6)
+            _require("reward", f"fail_by_reason[{reason}]", price, 0.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -489,6 +474,7 @@ class LandingConfig:
                 raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(allowed)}")
         for group, changes in nested.items():
             current = top.get(group, getattr(base, group))
+            changes = drop_retired(group, changes, getattr(type(current), "retired", {}))
             valid = {f.name for f in dataclasses.fields(current)}
             unknown = set(changes) - valid
             if unknown:
@@ -514,8 +500,3 @@ class LandingConfig:
     @property
     def landing_time_limit(self) -> float:
         return self.dt * self.max_episode_steps
-
-
-def gaussian_density(error, sigma):
-    """``exp(-e^2 / (2 sigma^2)) / (sqrt(2 pi) sigma)`` (paper section 2.3.3)."""
-    return np.exp(-0.5 * (error / sigma) ** 2) / (math.sqrt(2.0 * math.pi) * sigma)

@@ -35,7 +35,14 @@ import math
 import numpy as np
 from numba import njit
 
-from rocketland.envs.config import LandingConfig
+from rocketland.envs.config import (
+    HORIZONTAL_MIN_TIME,
+    INCOME_RELATIVE,
+    INCOME_SPEED_FLOOR,
+    TOUCHDOWN_SPEED,
+    TRACKING_DECELERATION,
+    LandingConfig,
+)
 from rocketland.envs.task import ENVELOPE_POSITION, ENVELOPE_RATE, ENVELOPE_VELOCITY
 from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.kernels import rk4_step
@@ -45,23 +52,19 @@ INVALID_ACTION = -1
 FLYING = 0
 NEEDS_TASK = 1
 
-# reward terms in the order LandingTask.step builds (and sums) them
-TERM_NAMES = ("success", "fail", "fuel", "position", "velocity", "angle",
-              "shaping", "tracking", "terminal", "attitude")
 TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the task
 
 # slots of the constants vector built by pack_constants
 (C_DT, C_SUBSTEPS, C_HALF_RANGE, C_MID, C_GIMBAL, C_DRY, C_PROPELLANT, C_FUEL, C_ISP,
  C_POSITION, C_SIG, C_VELOCITY, C_ANGLE, C_ASIG, C_SQRT_2PI,
  C_MAX_TILT, C_MAX_HORIZONTAL, C_MAX_ALTITUDE, C_MAX_RATE, C_MAX_FLIGHT_TIME,
- C_SHAPING, C_SHAPING_TAU, C_SHAPING_VTD, C_SHAPING_GAMMA,
  C_TRACKING, C_TRACKING_REWARD, C_TR_A, C_TR_VTD, C_TR_VTD2, C_TR_2A, C_TR_RATIO, C_TR_MIN_TIME,
  C_TR_CAP, C_TR_W, C_TR_FLOOR, C_TR_RELATIVE, C_USES_FIELD,
  C_ATT_TILT, C_ATT_RATE, C_ATT_TAU, C_ATT_TAN, C_GRAVITY,
  C_PAPER_OBS, C_OBS_BOUND) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22,
                               23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39,
-                              40, 41, 42, 43, 44, 45, 46, 47)
-C_SIZE = 48
+                              40, 41, 42, 43)
+C_SIZE = 44
 
 
 def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
@@ -89,22 +92,18 @@ def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
     c[C_MAX_ALTITUDE] = lim.max_altitude
     c[C_MAX_RATE] = lim.max_angular_rate
     c[C_MAX_FLIGHT_TIME] = lim.max_flight_time
-    c[C_SHAPING] = rw.shaping
-    c[C_SHAPING_TAU] = rw.shaping_time_constant
-    c[C_SHAPING_VTD] = rw.shaping_touchdown_speed
-    c[C_SHAPING_GAMMA] = rw.shaping_gamma
     c[C_TRACKING] = rw.tracking
     c[C_TRACKING_REWARD] = rw.tracking_reward
-    c[C_TR_A] = rw.tracking_deceleration
-    c[C_TR_VTD] = rw.tracking_touchdown_speed
-    c[C_TR_VTD2] = rw.tracking_touchdown_speed**2
-    c[C_TR_2A] = 2.0 * rw.tracking_deceleration
+    c[C_TR_A] = TRACKING_DECELERATION
+    c[C_TR_VTD] = TOUCHDOWN_SPEED
+    c[C_TR_VTD2] = TOUCHDOWN_SPEED**2
+    c[C_TR_2A] = 2.0 * TRACKING_DECELERATION
     c[C_TR_RATIO] = rw.tracking_horizontal_ratio
-    c[C_TR_MIN_TIME] = rw.tracking_horizontal_min_time
+    c[C_TR_MIN_TIME] = HORIZONTAL_MIN_TIME
     c[C_TR_CAP] = rw.tracking_horizontal_cap
     c[C_TR_W] = rw.tracking_horizontal_weight
-    c[C_TR_FLOOR] = rw.tracking_reward_speed_floor
-    c[C_TR_RELATIVE] = rw.tracking_reward_relative
+    c[C_TR_FLOOR] = INCOME_SPEED_FLOOR
+    c[C_TR_RELATIVE] = INCOME_RELATIVE
     c[C_USES_FIELD] = 1.0 if rw.uses_tracking_field else 0.0
     c[C_ATT_TILT] = rw.attitude_tilt
     c[C_ATT_RATE] = rw.attitude_rate
@@ -223,15 +222,6 @@ def _gaussian_sum(e0, e1, e2, c, sig):
 
 
 @njit(cache=True)
-def _shaping_potential(s, c):
-    tau = c[C_SHAPING_TAU]
-    ref0 = -s[0] / tau
-    ref1 = -s[1] / tau - c[C_SHAPING_VTD]
-    ref2 = -s[2] / tau
-    return -c[C_SHAPING] * _norm3(s[3] - ref0, s[4] - ref1, s[5] - ref2)
-
-
-@njit(cache=True)
 def _tracking_velocity(s, c, out):
     a = c[C_TR_A]
     height = max(s[1], 0.0)
@@ -254,7 +244,8 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
 
     ``state`` (14,), ``action`` (3,) float64, ``steps_done`` periods already flown; ``p`` the
     model's packed parameters, ``c`` :func:`pack_constants`. Writes ``nxt`` (14,), and on
-    :data:`FLYING` also ``obs`` (float32), ``terms`` (10, :data:`TERM_NAMES` order) and
+    :data:`FLYING` also ``obs`` (float32), ``terms`` (9, in the order of
+    :data:`rocketland.envs.reward.TERM_NAMES`, the order the task sums them in) and
     ``euler_deg`` (3,). Returns :data:`INVALID_ACTION`, :data:`FLYING` or :data:`NEEDS_TASK`.
     """
     for j in range(3):
@@ -305,15 +296,11 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
     terms[3] = c[C_POSITION] * _gaussian_sum(nxt[0], nxt[1], nxt[2], c, C_SIG)
     terms[4] = c[C_VELOCITY] * _target_cosine(nxt)
     terms[5] = c[C_ANGLE] * _gaussian_sum(euler_deg[0] + 90.0, euler_deg[1], euler_deg[2], c, C_ASIG)
-    if c[C_SHAPING] == 0.0:
-        terms[6] = 0.0
-    else:
-        terms[6] = c[C_SHAPING_GAMMA] * _shaping_potential(nxt, c) - _shaping_potential(state, c)
     v_track = np.zeros(3)
     if c[C_USES_FIELD] != 0.0:
         _tracking_velocity(nxt, c, v_track)
     if c[C_TRACKING] == 0.0 and c[C_TRACKING_REWARD] == 0.0:
-        terms[7] = 0.0
+        terms[6] = 0.0
     else:
         if c[C_USES_FIELD] == 0.0:
             _tracking_velocity(nxt, c, v_track)
@@ -323,10 +310,10 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
         if c[C_TRACKING_REWARD] > 0.0:
             scale = c[C_TR_FLOOR] + c[C_TR_RELATIVE] * _norm3(v_track[0], v_track[1], v_track[2])
             out += c[C_TRACKING_REWARD] * math.exp(-error / scale)
-        terms[7] = out
-    terms[8] = 0.0  # terminal: only where an episode ends
+        terms[6] = out
+    terms[7] = 0.0  # terminal: only where an episode ends
     if c[C_ATT_TILT] == 0.0 and c[C_ATT_RATE] == 0.0:
-        terms[9] = 0.0
+        terms[8] = 0.0
     else:
         w, x, y, z = nxt[6], nxt[7], nxt[8], nxt[9]
         n0 = -(1 - 2 * (y * y + z * z))
@@ -349,7 +336,7 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
             theta = math.acos(_clip(dot, -1.0, 1.0))
         else:
             theta = math.acos(_clip(n1, -1.0, 1.0))
-        terms[9] = -c[C_ATT_TILT] * theta - c[C_ATT_RATE] * _norm3(nxt[10], nxt[11], nxt[12])
+        terms[8] = -c[C_ATT_TILT] * theta - c[C_ATT_RATE] * _norm3(nxt[10], nxt[11], nxt[12])
     return FLYING
 
 

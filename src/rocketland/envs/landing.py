@@ -11,6 +11,7 @@ from gymnasium import spaces
 from rocketland.envs import fast_single
 from rocketland.envs.config import LandingConfig
 from rocketland.envs.disturbances import DisturbanceBatch
+from rocketland.envs.reward import TERM_NAMES
 from rocketland.envs.task import ACTION_DIM, END_REASONS, LandingTask, validate_actions
 
 
@@ -165,7 +166,7 @@ class RocketLandingEnv(gym.Env):
         state = self._state[0]
         nxt = np.empty(14)
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
-        terms = np.empty(len(fast_single.TERM_NAMES))
+        terms = np.empty(len(TERM_NAMES))
         euler_deg = np.empty(3)
         code = fast_single.step_single(state, a, self._steps, self._params, self._constants,
                                        nxt, obs, terms, euler_deg)
@@ -182,7 +183,7 @@ class RocketLandingEnv(gym.Env):
             self._last_thrust = self.config.vehicle.action_to_control(self._prev_action[0])
         values = terms.tolist()
         info = self._fast_info(nxt, euler_deg)
-        info["reward_terms"] = dict(zip(fast_single.TERM_NAMES, values, strict=True))
+        info["reward_terms"] = dict(zip(TERM_NAMES, values, strict=True))
         info["propellant_used_step"] = float(mass_before - nxt[13])
         return obs, sum(values), False, False, info
 

@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from rocketland.envs import reward
 from rocketland.envs.config import (
+    END_REASONS,
     LOW_START_DECELERATION,
     START_MAX_ALTITUDE,
     START_MAX_ANGLE_DEG,
     START_MAX_HORIZONTAL,
     START_MAX_SPEED,
     LandingConfig,
-    gaussian_density,
 )
+from rocketland.envs.reward import unit_rows, velocity_target_cosine
 from rocketland.physics import initial_state
-from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.frames import quat_to_euler, quat_to_matrix
 
 ACTION_DIM = 3
@@ -43,22 +44,6 @@ ENVELOPE_POSITION = 1e8  # m, each position component
 ENVELOPE_VELOCITY = 1e6  # m/s, each velocity component
 ENVELOPE_RATE = 1e4  # rad/s, each body rate
 STATE_KEYS = ("position", "velocity", "euler_deg", "angular_velocity", "mass")
-
-END_REASONS = (
-    "",  # still flying
-    "landed",
-    "landed_outside_zone",
-    "landed_too_fast",
-    "landed_tilted",
-    "tilt_limit",
-    "out_of_bounds",
-    "tumbling",
-    "out_of_propellant",
-    "flight_time_limit",
-    "time_limit",
-    "non_finite_state",  # the integrated state diverged (non-finite or beyond the envelope)
-)
-
 
 def diverged(states: np.ndarray) -> np.ndarray:
     """(N,) bool: which (N, 14) states are non-finite or beyond the numerical envelope."""
@@ -219,7 +204,7 @@ class LandingTask:
         cos_tv = velocity_target_cosine(r, v)
         sin_tv = np.sqrt(np.clip(1.0 - cos_tv**2, 0.0, 1.0))
         return np.concatenate([
-            _unit(r), _unit(v), sin_tv[:, None],
+            unit_rows(r), unit_rows(v), sin_tv[:, None],
             np.sin(euler[:, 0] + np.pi / 2)[:, None], np.sin(euler[:, 1])[:, None],
             np.sin(euler[:, 2])[:, None], np.cos(euler[:, 2])[:, None],
             prev_actions,
@@ -234,7 +219,8 @@ class LandingTask:
         for these rockets, or None (none: the nominal task).
 
         Returns ``(next_states, reward, terms, terminated, outcome)``; ``terms`` maps each
-        reward component to an (N,) array (they sum to ``reward``); ``outcome`` holds
+        reward term (:data:`rocketland.envs.reward.TERMS`) to an (N,) array (they sum to
+        ``reward``); ``outcome`` holds
         ``success``, ``success_5m`` and ``end_reason`` (index into :data:`END_REASONS`) arrays
         plus ``burn_fraction`` (the share of the period flown before touchdown) and ``euler``
         (rad, of ``next_states``, for :meth:`observe`).
@@ -289,17 +275,15 @@ class LandingTask:
         terminated = end_reason != 0
         success &= touchdown
 
-        terms = self.reward_terms(nxt, euler_deg, controls[:, 0] * burn_fraction, success,
-                                  (terminated & ~success) * self.failure_price(end_reason))
-        terms["shaping"] = self.shaping_term(states, nxt)
-        v_track = self.tracking_velocity(nxt) if cfg.reward.uses_tracking_field else None
-        terms["tracking"] = self.tracking_term(nxt, v_track)
-        terms["terminal"] = self.terminal_term(nxt, terminated, touchdown)
-        terms["attitude"] = self.attitude_term(nxt, v_track)
-        reward = sum(terms.values())
+        rw = cfg.reward
+        terms = reward.reward_terms(
+            rw, states=nxt, euler_deg=euler_deg, thrust=controls[:, 0] * burn_fraction,
+            isp=cfg.vehicle.isp, success=success, terminated=terminated, touchdown=touchdown,
+            end_reason=end_reason, v_track=self.tracking_velocity(nxt) if rw.uses_tracking_field else None)
+        total = sum(terms.values())
         outcome = {"success": success, "success_5m": success_5m & touchdown, "end_reason": end_reason,
                    "burn_fraction": burn_fraction, "euler": euler}
-        return nxt, reward, terms, terminated, outcome
+        return nxt, total, terms, terminated, outcome
 
     def _touchdown_states(self, before, after, controls, params=None):
         """Locate the y = 0 crossing inside the step and integrate exactly to it.
@@ -354,132 +338,14 @@ class LandingTask:
         reason[~slow] = END_REASONS.index("landed_too_fast")
         return success, success & in_strict, reason
 
-    def failure_price(self, end_reason: np.ndarray) -> np.ndarray:
-        """``lambda_fail`` of each env's end reason: ``fail``, or its ``fail_by_reason`` entry."""
-        rw = self.config.reward
-        price = np.full(end_reason.shape[0], rw.fail)
-        for reason, value in rw.fail_by_reason.items():
-            price[end_reason == END_REASONS.index(reason)] = value
-        return price
-
-    def reward_terms(self, states, euler_deg, thrust, success, fail_price):
-        """Paper section 2.3.3, one (N,) array per component; ``fail_price`` is the failure
-        price where an episode failed, 0 elsewhere."""
-        rw = self.config.reward
-        sig = np.asarray(rw.position_sigma)
-        asig = np.asarray(rw.angle_sigma_deg)
-        errors = np.stack([euler_deg[:, 0] + 90.0, euler_deg[:, 1], euler_deg[:, 2]], axis=1)
-        return {
-            "success": rw.success * success,
-            "fail": -fail_price,
-            "fuel": -rw.fuel * thrust / self.config.vehicle.isp,
-            "position": rw.position / 3.0 * gaussian_density(states[:, 0:3], sig).sum(axis=1),
-            "velocity": rw.velocity * velocity_target_cosine(states[:, 0:3], states[:, 3:6]),
-            "angle": rw.angle / 3.0 * gaussian_density(errors, asig).sum(axis=1),
-        }
-
-    def shaping_potential(self, states: np.ndarray) -> np.ndarray:
-        """``Phi(s) = -k |v - v_ref(r)|`` with ``v_ref = -r/tau - v_td y_hat`` (RewardParams)."""
-        rw = self.config.reward
-        v_ref = -states[:, 0:3] / rw.shaping_time_constant
-        v_ref[:, 1] -= rw.shaping_touchdown_speed
-        return -rw.shaping * np.linalg.norm(states[:, 3:6] - v_ref, axis=1)
-
-    def shaping_term(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-        """``gamma Phi(s') - Phi(s)``; zeros when shaping is off (the paper's reward)."""
-        rw = self.config.reward
-        if rw.shaping == 0.0:
-            return np.zeros(before.shape[0])
-        return rw.shaping_gamma * self.shaping_potential(after) - self.shaping_potential(before)
-
     def tracking_velocity(self, states: np.ndarray) -> np.ndarray:
-        """``v_track(r)`` of :class:`~rocketland.envs.config.RewardParams` (launch frame, m/s)."""
-        rw = self.config.reward
-        a, v_td = rw.tracking_deceleration, rw.tracking_touchdown_speed
-        height = np.maximum(states[:, 1], 0.0)
-        descent = np.sqrt(v_td**2 + 2.0 * a * height)
-        time_to_go = (descent - v_td) / a
-        tau_h = np.maximum(rw.tracking_horizontal_ratio * time_to_go, rw.tracking_horizontal_min_time)
-        v = -states[:, 0:3] / tau_h[:, None]
-        v[:, 1] = 0.0
-        speed_h = np.linalg.norm(v, axis=1)
-        cap = rw.tracking_horizontal_cap * descent
-        v *= (np.minimum(speed_h, cap) / np.maximum(speed_h, 1e-12))[:, None]
-        v[:, 1] = -descent
-        return v
-
-    def tracking_term(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
-        """``-k_t e + k_r exp(-e / (s0 + c |v_track|))`` with the error
-        ``e = sqrt(e_y^2 + w^2 |e_h|^2)`` of ``v - v_track`` (``w = tracking_horizontal_weight``); zeros when
-        ``tracking`` and ``tracking_reward`` are 0 (the paper's reward). ``v_track``: the
-        field at ``states``, computed if not given."""
-        rw = self.config.reward
-        if rw.tracking == 0.0 and rw.tracking_reward == 0.0:
-            return np.zeros(states.shape[0])
-        if v_track is None:
-            v_track = self.tracking_velocity(states)
-        diff = states[:, 3:6] - v_track
-        error = np.hypot(diff[:, 1], rw.tracking_horizontal_weight * np.hypot(diff[:, 0], diff[:, 2]))
-        out = -rw.tracking * error
-        if rw.tracking_reward > 0.0:
-            scale = rw.tracking_reward_speed_floor + rw.tracking_reward_relative * np.linalg.norm(v_track, axis=1)
-            out += rw.tracking_reward * np.exp(-error / scale)
-        return out
-
-    def terminal_term(self, states: np.ndarray, terminated: np.ndarray,
-                      touchdown: np.ndarray) -> np.ndarray:
-        """Where an episode ends: ``-c_v |dv| - c_r miss``, plus at a touchdown
-        ``lambda_td exp(-|dv|^2/2 sigma_v^2 - miss^2/2 sigma_r^2)``, with
-        ``dv = v_T - (0, -v_td, 0)`` (``|dv| = sqrt(dv_y^2 + w_td^2 |dv_h|^2)``) and
-        ``miss = |(x_T, z_T)|``; zeros when all are off."""
-        rw = self.config.reward
-        out = np.zeros(states.shape[0])
-        graded = rw.terminal_velocity > 0.0 or rw.terminal_position > 0.0
-        if not ((graded and np.any(terminated)) or (rw.touchdown_bonus > 0.0 and np.any(touchdown))):
-            return out
-        dv = states[:, 3:6].copy()
-        dv[:, 1] += rw.tracking_touchdown_speed
-        speed_error = np.hypot(dv[:, 1], rw.touchdown_horizontal_weight * np.hypot(dv[:, 0], dv[:, 2]))
-        miss = np.hypot(states[:, 0], states[:, 2])
-        if graded:
-            out -= np.where(terminated, rw.terminal_velocity * speed_error + rw.terminal_position * miss, 0.0)
-        if rw.touchdown_bonus > 0.0:
-            grade = np.exp(-0.5 * (speed_error / rw.touchdown_bonus_speed_scale) ** 2
-                           - 0.5 * (miss / rw.touchdown_bonus_miss_scale) ** 2)
-            out += np.where(touchdown, rw.touchdown_bonus * grade, 0.0)
-        return out
-
-    def attitude_term(self, states: np.ndarray, v_track: np.ndarray | None = None) -> np.ndarray:
-        """``-k_tilt theta - k_rate |omega|``; ``theta`` is the angle of the body axis from the
-        vertical (0 when upright), or from :meth:`attitude_target` when ``attitude_target_time``
-        is set (``v_track``: the field at ``states``, computed if not given)."""
-        rw = self.config.reward
-        if rw.attitude_tilt == 0.0 and rw.attitude_rate == 0.0:
-            return np.zeros(states.shape[0])
-        nose = -quat_to_matrix(states[:, 6:10])[:, :, 0]  # body x points to the tail
-        if rw.attitude_target_time > 0.0:
-            target = self.attitude_target(states, v_track)
-            theta = np.arccos(np.clip(np.sum(nose * target, axis=1), -1.0, 1.0))
-        else:
-            theta = np.arccos(np.clip(nose[:, 1], -1.0, 1.0))
-        return -rw.attitude_tilt * theta - rw.attitude_rate * np.linalg.norm(states[:, 10:13], axis=1)
+        """The reward's field ``v_track(r)`` at ``states`` (:func:`rocketland.envs.reward.tracking_velocity`)."""
+        return reward.tracking_velocity(states, self.config.reward)
 
     def attitude_target(self, states: np.ndarray, v_track: np.ndarray | None = None,
                         time_constant: float | None = None) -> np.ndarray:
-        """Unit thrust direction ``(v_track - v)/tau_a + g y_hat``, at most
-        ``attitude_target_max_tilt_deg`` from the vertical (launch frame); ``tau_a`` is
-        ``attitude_target_time`` unless ``time_constant`` is given."""
-        rw = self.config.reward
-        if v_track is None:
-            v_track = self.tracking_velocity(states)
-        d = (v_track - states[:, 3:6]) / (time_constant or rw.attitude_target_time)
-        d[:, 1] = np.maximum(d[:, 1] + STANDARD_GRAVITY, 1e-3)  # thrust never points down
-        horizontal = np.hypot(d[:, 0], d[:, 2])
-        limit = np.tan(np.radians(rw.attitude_target_max_tilt_deg)) * d[:, 1]
-        scale = np.minimum(1.0, limit / np.maximum(horizontal, 1e-12))
-        d[:, 0] *= scale
-        d[:, 2] *= scale
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        """The field's thrust direction (:func:`rocketland.envs.reward.attitude_target`)."""
+        return reward.attitude_target(states, v_track, self.config.reward, time_constant)
 
     # -- reporting ------------------------------------------------------------------------------------
     @staticmethod
@@ -492,14 +358,3 @@ class LandingTask:
             "angular_velocity": states[:, 10:13].copy(),
             "mass": states[:, 13].copy(),
         }
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    norm = np.linalg.norm(v, axis=1, keepdims=True)
-    return np.where(norm > 1e-9, v / np.maximum(norm, 1e-12), 0.0)
-
-
-def velocity_target_cosine(r: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """cos(theta_v): angle between the velocity and the direction from the rocket to the pad
-    (paper 2.3.2); 0 where either vector vanishes."""
-    return np.sum(_unit(v) * _unit(-r), axis=1)
