@@ -177,17 +177,18 @@ def test_batched_policy_evaluation_equals_the_sequential_path():
     _same_results(batched, sequential)
 
 
-def test_row_exact_policy_falls_back_to_one_row_calls_for_other_callables():
+def test_a_policy_of_another_kind_is_called_one_row_at_a_time():
     calls = []
 
     def policy(obs):
         calls.append(len(obs))
         return np.tanh(obs[:, :3]).astype(np.float32)
 
-    rows = evaluation.RowExactPolicy(policy)
+    controller = evaluation.PolicyController(name="plain", policy=policy)
     obs = np.random.default_rng(0).normal(size=(5, 24)).astype(np.float32)
-    np.testing.assert_array_equal(rows(obs), policy(obs))
-    np.testing.assert_array_equal(rows(obs), policy(obs))
+    np.testing.assert_array_equal(controller.act_batch(obs), policy(obs))
+    np.testing.assert_array_equal(controller.act(obs[2], {}), policy(obs[2:3])[0])
+    assert isinstance(controller._invariant, evaluation.RowByRowPolicy)
     assert set(calls) == {1, 5}
 
 

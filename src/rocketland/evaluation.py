@@ -79,95 +79,36 @@ class PolicyController:
         pass
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return np.asarray(self.policy(np.asarray(obs, dtype=np.float32)[None, :]))[0]
+        return self._forward()(np.asarray(obs, dtype=np.float32)[None, :])[0]
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
         """Actions for N observations at once, each row equal bit for bit to :meth:`act` on
-        that row alone (see :class:`RowExactPolicy`)."""
-        if getattr(self, "_row_exact", None) is None:
-            self._row_exact = RowExactPolicy(self.policy)
-        return self._row_exact(np.asarray(obs, dtype=np.float32))
+        that row alone: one batched forward of
+        :class:`~rocketland.agents.invariant.BatchInvariantPolicy` (a policy that is not a
+        policy file's MLPs is called row by row)."""
+        return self._forward()(np.asarray(obs, dtype=np.float32))
+
+    def _forward(self) -> Any:
+        if getattr(self, "_invariant", None) is None:
+            from rocketland.agents.invariant import BatchInvariantPolicy
+
+            try:
+                self._invariant = BatchInvariantPolicy(self.policy)
+            except TypeError:  # any other callable: exact by calling it on one row at a time
+                self._invariant = RowByRowPolicy(self.policy)
+        return self._invariant
 
 
-class RowExactPolicy:
-    """A :class:`~rocketland.agents.policy.LoadedPolicy` on N rows with one batched forward
-    whose every row equals the one-row call ``policy(obs[i:i + 1])`` bit for bit.
-
-    PyTorch's CPU matmul rounds differently for one row (a matrix-vector product) and for
-    many (a matrix-matrix product): ~1e-5 in the actions, enough to move a landing after a few
-    hundred steps. Here each layer is a batch of one-row products (``bmm`` over the weight
-    expanded along the batch, which runs the one-row kernel per row), and the one-output
-    layers of the critics (SD3's ``higher_critic`` rule) are taken row by row. The first batch
-    of every size is checked against one-row calls; should a build of PyTorch round them
-    differently, the policy is called row by row from then on (exact, slower).
-    """
+class RowByRowPolicy:
+    """``policy`` called on one row at a time: what a batch gives equals the one-row calls
+    for any callable (slow; the policy files' networks have a batched exact form)."""
 
     def __init__(self, policy: Any):
         self.policy = policy
-        self._checked: dict[int, bool] = {}
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.ascontiguousarray(obs, dtype=np.float32)
-        n = obs.shape[0]
-        if n not in self._checked:
-            rows = np.concatenate([np.asarray(self.policy(obs[i:i + 1])) for i in range(n)])
-            try:
-                batched = self._batched(obs)
-                self._checked[n] = bool(np.array_equal(batched, rows))
-            except (AttributeError, KeyError, TypeError, RuntimeError):  # not an MLP policy file
-                self._checked[n] = False
-            return rows
-        if not self._checked[n]:
-            return np.concatenate([np.asarray(self.policy(obs[i:i + 1])) for i in range(n)])
-        return self._batched(obs)
-
-    def _batched(self, obs: np.ndarray) -> np.ndarray:
-        import torch
-
-        p = self.policy
-        with torch.no_grad():
-            x = torch.as_tensor(obs)
-            if p.algo == "sd3":
-                a1 = _actor_rows(p.nets["actor1"], x)
-                if p.action_selection == "first_actor":
-                    action = a1
-                else:
-                    a2 = _actor_rows(p.nets["actor2"], x)
-                    q1 = _critic_rows(p.nets["critic1"], x, a1)
-                    q2 = _critic_rows(p.nets["critic2"], x, a2)
-                    action = torch.where((q1 >= q2).unsqueeze(-1), a1, a2)
-            else:
-                action = _actor_rows(p.nets["actor"], x)
-            a = action.numpy()
-        return (p.low + (a + 1.0) * 0.5 * (p.high - p.low)).astype(np.float32)
-
-
-def _linear_rows(layer: Any, x: Any) -> Any:
-    """``layer(x)`` computed as N one-row products (rounding as ``layer(x[i:i + 1])``)."""
-    import torch
-    import torch.nn.functional as F
-
-    if layer.out_features == 1:
-        return torch.stack([F.linear(row, layer.weight, layer.bias) for row in x])
-    y = torch.bmm(x.unsqueeze(1), layer.weight.t().expand(x.shape[0], -1, -1)).squeeze(1)
-    return y if layer.bias is None else y + layer.bias
-
-
-def _actor_rows(net: Any, x: Any) -> Any:
-    import torch
-
-    for layer in net.hidden:
-        x = torch.relu(_linear_rows(layer, x))
-    return torch.tanh(_linear_rows(net.out, x))
-
-
-def _critic_rows(net: Any, obs: Any, act: Any) -> Any:
-    import torch
-
-    x = torch.relu(_linear_rows(net.obs_in, obs) + _linear_rows(net.act_in, act))
-    for layer in net.hidden:
-        x = torch.relu(_linear_rows(layer, x))
-    return _linear_rows(net.out, x).squeeze(-1)
+        return np.concatenate([np.asarray(self.policy(obs[i:i + 1])) for i in range(obs.shape[0])])
 
 
 @dataclass

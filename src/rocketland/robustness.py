@@ -60,8 +60,8 @@ def with_disturbances(controller: Any, disturbances: dict[str, Any] | None) -> A
         return dataclasses.replace(controller, env_kwargs=kwargs)  # a new planner, same settings
     if isinstance(controller, evaluation.PolicyController):
         copy = dataclasses.replace(controller, env_kwargs=kwargs)
-        if getattr(controller, "_row_exact", None) is not None:
-            copy._row_exact = controller._row_exact
+        if getattr(controller, "_invariant", None) is not None:
+            copy._invariant = controller._invariant
         return copy
     raise ValueError(f"controller {controller.name!r} cannot be flown under a scenario "
                      f"({type(controller).__name__})")
