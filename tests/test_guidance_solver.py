@@ -157,6 +157,26 @@ def test_problem_is_built_once_per_node_count_and_dpp():
     assert program.problem.is_dpp()
 
 
+def test_direct_clarabel_call_equals_cvxpy_solve_bit_for_bit():
+    """The re-solve skips Problem.solve (parameter checks, matrix rebuilds, unpacking): the
+    same data reach Clarabel, so every status and every plan array is the same, feasible
+    or not, with and without the MPC's tilt profile and lateral speed cap."""
+    config = GuidanceConfig(nodes=20)
+    program = get_program(20)
+    assert program._direct is not None  # this cvxpy's layout is the one the direct call reads
+    statuses = set()
+    for (r0, v0), tf in zip(table2_states(4, seed=11) * 3, [8.0, 13.0, 15.5, 22.0] * 3, strict=True):
+        for cos_tilt, cap in ((None, None), (np.linspace(0.94, 0.999, 21), (0.2, 1.0))):
+            direct = program._solve(r0, v0, NOMINAL_MASS, tf, config, cos_tilt, cap, True)
+            through = program._solve(r0, v0, NOMINAL_MASS, tf, config, cos_tilt, cap, False)
+            statuses.add(direct.status)
+            assert direct.status == through.status
+            for key in ("positions", "velocities", "thrust_accelerations", "thrusts", "masses", "sigma"):
+                np.testing.assert_array_equal(getattr(direct, key), getattr(through, key))
+            assert direct.propellant_kg == through.propellant_kg or not direct.feasible
+    assert {"optimal", "infeasible"} <= statuses
+
+
 @pytest.mark.parametrize(
     ("changes", "field_name"),
     [

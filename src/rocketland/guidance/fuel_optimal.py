@@ -197,6 +197,7 @@ class PowerDescentProgram:
             self.problem.solve(solver=SOLVER)
         except cp.error.SolverError:
             pass
+        self._direct = _DirectClarabel.build(self)
         self.build_time_s = time.perf_counter() - t0
 
     def _set_dummy_parameters(self) -> None:
@@ -206,6 +207,13 @@ class PowerDescentProgram:
 
     def _set_parameters(self, r0, v0, m0, tf, config: GuidanceConfig, cos_tilt,
                         lateral_speed_cap) -> None:
+        for parameter, value in self._parameter_values(r0, v0, m0, tf, config, cos_tilt,
+                                                       lateral_speed_cap).items():
+            parameter.value = value
+
+    def _parameter_values(self, r0, v0, m0, tf, config: GuidanceConfig, cos_tilt,
+                          lateral_speed_cap) -> dict[cp.Parameter, Any]:
+        """Every Parameter's value for one solve (scaled, see the class docstring)."""
         n = self.nodes
         alpha = config.mass_flow_per_newton
         dt = tf / n
@@ -214,29 +222,31 @@ class PowerDescentProgram:
         # lightest possible mass at t (max thrust since 0); floored so the log stays defined
         mass_ref = np.maximum(m0 - alpha * config.thrust_max_n * times, 0.5 * config.dry_mass_kg)
         z_initial = math.log(m0)
-        self.r0.value = np.asarray(r0, dtype=float) / LENGTH_UNIT
-        self.v0.value = np.asarray(v0, dtype=float) / SPEED_UNIT
-        self.r_final.value = np.asarray(config.target_position, dtype=float) / LENGTH_UNIT
-        self.v_final.value = np.asarray(config.target_velocity, dtype=float) / SPEED_UNIT
-        self.c_rv.value = dt * SPEED_UNIT / LENGTH_UNIT
-        self.c_ru.value = dt * dt * ACCEL_UNIT / LENGTH_UNIT
-        self.c_vu.value = dt * ACCEL_UNIT / (2 * SPEED_UNIT)
-        self.g_r.value = g * dt * dt / (2 * LENGTH_UNIT)
-        self.g_v.value = g * dt / SPEED_UNIT
-        self.c_z.value = alpha * dt * ACCEL_UNIT / 2
-        self.z_ref.value = np.log(mass_ref) - z_initial
-        self.inv_lower.value = ACCEL_UNIT * mass_ref / config.thrust_min_n
-        self.inv_upper.value = ACCEL_UNIT * mass_ref / config.thrust_max_n
-        self.z_dry.value = math.log(config.dry_mass_kg) - z_initial
         if cos_tilt is None:
             cos_tilt = np.full(n + 1, config.cos_max_tilt)
-        self.cos_tilt.value = np.asarray(cos_tilt, dtype=float)
-        self.tan_glide.value = config.tan_glide_slope
         if lateral_speed_cap is None:  # (per height, floor); a huge floor disables it
             lateral_speed_cap = (0.0, NO_SPEED_CAP)
         k, floor = float(lateral_speed_cap[0]), float(lateral_speed_cap[1])
-        self.lateral_speed_per_height.value = k * LENGTH_UNIT / SPEED_UNIT
-        self.lateral_speed_offset.value = floor / SPEED_UNIT
+        return {
+            self.r0: np.asarray(r0, dtype=float) / LENGTH_UNIT,
+            self.v0: np.asarray(v0, dtype=float) / SPEED_UNIT,
+            self.r_final: np.asarray(config.target_position, dtype=float) / LENGTH_UNIT,
+            self.v_final: np.asarray(config.target_velocity, dtype=float) / SPEED_UNIT,
+            self.c_rv: dt * SPEED_UNIT / LENGTH_UNIT,
+            self.c_ru: dt * dt * ACCEL_UNIT / LENGTH_UNIT,
+            self.c_vu: dt * ACCEL_UNIT / (2 * SPEED_UNIT),
+            self.g_r: g * dt * dt / (2 * LENGTH_UNIT),
+            self.g_v: g * dt / SPEED_UNIT,
+            self.c_z: alpha * dt * ACCEL_UNIT / 2,
+            self.z_ref: np.log(mass_ref) - z_initial,
+            self.inv_lower: ACCEL_UNIT * mass_ref / config.thrust_min_n,
+            self.inv_upper: ACCEL_UNIT * mass_ref / config.thrust_max_n,
+            self.z_dry: math.log(config.dry_mass_kg) - z_initial,
+            self.cos_tilt: np.asarray(cos_tilt, dtype=float),
+            self.tan_glide: config.tan_glide_slope,
+            self.lateral_speed_per_height: k * LENGTH_UNIT / SPEED_UNIT,
+            self.lateral_speed_offset: floor / SPEED_UNIT,
+        }
 
     def solve(self, r0, v0, m0: float, tf: float, config: GuidanceConfig,
               cos_tilt: np.ndarray | None = None,
@@ -247,34 +257,47 @@ class PowerDescentProgram:
         ``lateral_speed_cap``: ``(k, floor)`` for ``|(v_x, v_z)| <= k (y - y_f) + floor`` at
         every node (default: none).
         """
+        return self._solve(r0, v0, m0, tf, config, cos_tilt, lateral_speed_cap, self._direct is not None)
+
+    def _solve(self, r0, v0, m0: float, tf: float, config: GuidanceConfig, cos_tilt,
+               lateral_speed_cap, direct: bool) -> Solution:
+        """:meth:`solve` through the direct Clarabel call (``direct``) or ``Problem.solve``;
+        both hand Clarabel the same data and give the same solution, bit for bit (tested)."""
         if not (np.isfinite(tf) and tf > 0):
             return Solution(status="invalid_input", tf=float(tf))
-        self._set_parameters(r0, v0, m0, tf, config, cos_tilt, lateral_speed_cap)
+        values = self._parameter_values(r0, v0, m0, tf, config, cos_tilt, lateral_speed_cap)
         t0 = time.perf_counter()
-        try:
-            with warnings.catch_warnings():
-                # "solution may be inaccurate": reported through the status instead
-                warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=SOLVER)
-            status = self.problem.status
-        except cp.error.SolverError:
-            status = "solver_error"
+        if direct:
+            status, primal = self._direct.solve(values)
+        else:
+            for parameter, value in values.items():
+                parameter.value = value
+            try:
+                with warnings.catch_warnings():
+                    # "solution may be inaccurate": reported through the status instead
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=SOLVER)
+                status = self.problem.status
+            except cp.error.SolverError:
+                status = "solver_error"
+            primal = None if self.z.value is None else {
+                var: np.array(var.value) for var in (self.r, self.v, self.u, self.z, self.sigma)}
         elapsed = time.perf_counter() - t0
-        if status not in FEASIBLE_STATUSES or self.z.value is None:
+        if status not in FEASIBLE_STATUSES or primal is None:
             return Solution(status=str(status), tf=float(tf), solve_time_s=elapsed)
         n = self.nodes
         times = np.linspace(0.0, tf, n + 1)
-        masses = m0 * np.exp(self.z.value)
-        u = np.array(self.u.value) * ACCEL_UNIT
-        sigma = np.array(self.sigma.value) * ACCEL_UNIT
+        masses = m0 * np.exp(primal[self.z])
+        u = primal[self.u] * ACCEL_UNIT
+        sigma = primal[self.sigma] * ACCEL_UNIT
         gap = (sigma - np.linalg.norm(u, axis=1)) / np.maximum(sigma, 1e-12)
         return Solution(
             status=str(status),
             tf=float(tf),
             propellant_kg=float(m0 - masses[-1]),
             times=times,
-            positions=np.array(self.r.value) * LENGTH_UNIT,
-            velocities=np.array(self.v.value) * SPEED_UNIT,
+            positions=primal[self.r] * LENGTH_UNIT,
+            velocities=primal[self.v] * SPEED_UNIT,
             thrust_accelerations=u,
             thrusts=u * masses[:, None],
             masses=masses,
@@ -283,6 +306,106 @@ class PowerDescentProgram:
             solve_time_s=elapsed,
             _gravity=np.asarray(config.gravity, dtype=float),
         )
+
+
+class _DirectClarabel:
+    """The program's Clarabel call without ``Problem.solve``'s per-solve work.
+
+    With the problem DPP, cvxpy keeps a matrix that maps the parameter vector to the values
+    of the conic problem data; ``Problem.solve`` still validates every Parameter, rebuilds the
+    sparse matrices from that product, and unpacks the solution through its reduction chain,
+    which measured more than half of each ~10 ms re-solve. Here the same product fills the
+    same sparsity pattern in place and Clarabel's own solver object (``update`` and
+    ``solve``, as cvxpy calls it) is reused; the variables are read from the solver's vector
+    at the columns the chain assigned them. :meth:`build` checks, on the data of the
+    build's solve, that this reproduces cvxpy's matrices exactly, and returns None (the
+    program then solves through ``Problem.solve``) where this cvxpy lays them out otherwise.
+    """
+
+    def __init__(self, program: PowerDescentProgram, solver: Any, reduced: Any, slices: dict,
+                 size: int, split: int, shape: tuple[int, int], structure: tuple, b_rows: np.ndarray,
+                 q: np.ndarray, columns: dict):
+        self.program, self.solver, self.reduced, self.slices = program, solver, reduced, slices
+        self.size, self.split, self.b_rows, self.q, self.columns = size, split, b_rows, q, columns
+        import scipy.sparse as sp
+
+        indices, indptr = structure
+        self.A = sp.csc_array((np.zeros(split), indices, indptr), shape=shape)
+        self.P = sp_triu_zero(shape[1])
+        self.b = np.zeros(shape[0])
+
+    @classmethod
+    def build(cls, program: PowerDescentProgram) -> _DirectClarabel | None:
+        try:
+            import clarabel
+            from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
+            from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
+
+            data, _chain, _inverse = program.problem.get_problem_data(SOLVER)
+            prog = data[cp.settings.PARAM_PROB]
+            reduced = prog.reduced_A
+            reduced.cache(False)
+            indices, indptr, shape = reduced.problem_data_index
+            split = int(indptr[-2])  # A's values, then the offset column b
+            slices = {pid: (int(col), int(prog.param_id_to_size[pid]))
+                      for pid, col in prog.param_id_to_col.items() if pid in prog.param_id_to_size}
+            b_rows = np.asarray(indices[split:])
+            # the objective (maximise z[N]) holds no parameter: q is a constant
+            if prog.q.tocsc()[:, :-1].nnz or len(np.unique(b_rows)) != len(b_rows) or prog.P is not None:
+                return None
+            q = np.asarray(data["c"], dtype=float)
+            columns = {var: (int(prog.var_id_to_col[var.id]), var.shape)
+                       for var in (program.r, program.v, program.u, program.z, program.sigma)}
+            # the solver object cvxpy makes on a first solve, with the same data and settings;
+            # every later solve updates it, as cvxpy's warm-start path does
+            solver = clarabel.DefaultSolver(sp_triu_zero(q.size), q, data["A"], data["b"],
+                                            dims_to_solver_cones(data[ConicSolver.DIMS]),
+                                            CLARABEL.parse_solver_opts(False, {}))
+            if not solver.is_data_update_allowed():
+                return None
+            direct = cls(program, solver, reduced, slices, prog.total_param_size, split,
+                         (shape[0], shape[1] - 1), (indices[:split], indptr[:-1]), b_rows, q, columns)
+            # the same matrices as cvxpy's, value for value, on the build's parameters
+            direct._fill({p: p.value for p in program.problem.parameters()})
+            same = (np.array_equal(direct.A.indices, data["A"].indices)
+                    and np.array_equal(direct.A.indptr, data["A"].indptr)
+                    and np.array_equal(direct.A.data, data["A"].data) and np.array_equal(direct.b, data["b"]))
+            return direct if same else None
+        except (AttributeError, KeyError, TypeError, ValueError, ImportError):  # another cvxpy
+            return None
+
+    def _fill(self, values: dict) -> None:
+        vector = np.zeros(self.size + 1)
+        vector[-1] = 1.0  # the constant column
+        for parameter, value in values.items():
+            col, size = self.slices[parameter.id]
+            vector[col:col + size] = np.asarray(value, dtype=float).flatten(order="F")
+        flat = self.reduced.reduced_mat @ vector
+        np.negative(flat[:self.split], out=self.A.data)  # Clarabel's A x + s = b
+        self.b[:] = 0.0
+        self.b[self.b_rows] = flat[self.split:]
+
+    def solve(self, values: dict) -> tuple[str, dict | None]:
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
+
+        self._fill(values)
+        settings = self.solver.get_settings()
+        settings.verbose = False
+        self.solver.update(P=self.P, q=self.q, A=self.A, b=self.b, settings=settings)
+        result = self.solver.solve()
+        status = CLARABEL.STATUS_MAP.get(str(result.status), cp.SOLVER_ERROR)
+        if status not in FEASIBLE_STATUSES:
+            return status, None
+        x = np.asarray(result.x)
+        return status, {var: x[col:col + int(np.prod(shape))].reshape(shape, order="F")
+                        for var, (col, shape) in self.columns.items()}
+
+
+def sp_triu_zero(n: int) -> Any:
+    """The empty quadratic term, as cvxpy hands it to Clarabel."""
+    import scipy.sparse as sp
+
+    return sp.triu(sp.csc_array((n, n))).tocsc()
 
 
 _PROGRAMS: dict[int, PowerDescentProgram] = {}
