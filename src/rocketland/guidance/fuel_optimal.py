@@ -49,6 +49,11 @@ from rocketland.guidance.config import GuidanceConfig
 FEASIBLE_STATUSES = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 INFEASIBLE_STATUSES = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
 SOLVER = cp.CLARABEL
+# Clarabel's iteration cap (its default is 200). On six Table-2 landings and their optima every
+# program that ended solved or infeasible did so within 25 and 29 iterations; the rest (numerical
+# errors, "almost infeasible", the cap itself: ~5 % of the programs) ran 30-200 iterations to
+# end not feasible all the same, as they still do at 60. Every plan and optimum is unchanged.
+SOLVER_OPTIONS: dict[str, Any] = {"max_iter": 60}
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # 0.618..., golden-section shrink factor
 NO_SPEED_CAP = 1e4  # m/s, "no cap" value of the horizontal speed bound
 # scaling of the program's variables (time unit LENGTH_UNIT / SPEED_UNIT = 10 s)
@@ -194,7 +199,7 @@ class PowerDescentProgram:
         self._set_dummy_parameters()
         # first solve canonicalises and caches the parameter -> problem-data map
         try:
-            self.problem.solve(solver=SOLVER)
+            self.problem.solve(solver=SOLVER, **SOLVER_OPTIONS)
         except cp.error.SolverError:
             pass
         self._direct = _DirectClarabel.build(self)
@@ -276,7 +281,7 @@ class PowerDescentProgram:
                 with warnings.catch_warnings():
                     # "solution may be inaccurate": reported through the status instead
                     warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=SOLVER)
+                    self.problem.solve(solver=SOLVER, **SOLVER_OPTIONS)
                 status = self.problem.status
             except cp.error.SolverError:
                 status = "solver_error"
@@ -360,7 +365,7 @@ class _DirectClarabel:
             # every later solve updates it, as cvxpy's warm-start path does
             solver = clarabel.DefaultSolver(sp_triu_zero(q.size), q, data["A"], data["b"],
                                             dims_to_solver_cones(data[ConicSolver.DIMS]),
-                                            CLARABEL.parse_solver_opts(False, {}))
+                                            CLARABEL.parse_solver_opts(False, dict(SOLVER_OPTIONS)))
             if not solver.is_data_update_allowed():
                 return None
             direct = cls(program, solver, reduced, slices, prog.total_param_size, split,
