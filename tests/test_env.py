@@ -406,6 +406,31 @@ def test_tracking_term_is_the_velocity_error_and_terminal_grades_the_final_state
     assert info["reward_terms"]["terminal"] == pytest.approx(expected, rel=1e-9)
 
 
+def test_field_cap_offset_makes_the_field_vertical_at_the_pad():
+    """``|v_h| <= cap (|v_y| - offset)``, against the field built by hand: with the offset at
+    the touchdown speed the field asks for no sideways speed at the pad, where without it a
+    cap of 0.4 asks for more than C1's 1 m/s at the 0.5 m touchdown height."""
+    a, v_td, ratio, tau_min, cap = 9.0, 1.0, 0.5, 3.0, 0.4
+    states = np.zeros((5, 14))
+    states[:, 0] = [5.0, 5.0, 300.0, -40.0, 600.0]
+    states[:, 1] = [0.0, 0.5, 20.0, 300.0, 2500.0]
+    states[:, 2] = [0.0, -3.0, 10.0, 80.0, -600.0]
+    for offset in (0.0, 1.0):
+        task = LandingTask(LandingConfig.from_kwargs(reward={
+            "tracking": 0.01, "tracking_horizontal_cap": cap, "tracking_horizontal_cap_offset": offset}))
+        field = task.tracking_velocity(states)
+        for s, v in zip(states, field, strict=True):
+            descent = np.sqrt(v_td**2 + 2 * a * s[1])
+            v_h = np.array([-s[0], -s[2]]) / max(ratio * (descent - v_td) / a, tau_min)
+            v_h *= min(1.0, cap * max(descent - offset, 0.0) / np.linalg.norm(v_h))
+            np.testing.assert_allclose(v, [v_h[0], -descent, v_h[1]], rtol=1e-12, atol=1e-12)
+        sideways_at_touchdown = np.hypot(field[:2, 0], field[:2, 2])
+        if offset == 0.0:
+            assert sideways_at_touchdown[1] > 1.0
+        else:
+            assert sideways_at_touchdown[0] == 0.0 and sideways_at_touchdown[1] < 1.0
+
+
 def test_tracking_reward_is_a_bounded_income_relative_to_the_field_speed():
     """k_r exp(-|v - v_track| / (s0 + c |v_track|)), checked against the field built
     independently; on the field it pays k_r, a hover pays almost nothing, and the same 5 m/s

@@ -24,6 +24,8 @@ CASES = {
     "optional_terms_paper_obs": ({"initial": LOW, "reward": ALL_TERMS, "observation": "paper"}, 300),
     "optional_terms_no_target": ({"initial": LOW, "reward": {**ALL_TERMS, "attitude_target_time": 0.0,
                                                              "tracking_reward": 0.0}}, 200),
+    "optional_terms_field_obs_cap_offset": ({"initial": LOW, "observation": "field", "reward": {
+        **ALL_TERMS, "tracking_horizontal_cap": 0.4, "tracking_horizontal_cap_offset": 1.0}}, 200),
     "landed": ({"initial": LOW, "success": GENEROUS}, 200),
     "landed_tilted": ({"initial": LOW, "success": {**GENEROUS, "max_attitude_error_deg": 1e-3}}, 200),
     "landed_outside_zone": ({"initial": LOW, "success": {**GENEROUS, "zone_half_width": 1e-3,

@@ -162,8 +162,8 @@ POLICY_ENV_MARK = "+policy-env"  # suffix of a controller flown in its own file'
 # the field's thrust direction, whose shape the reward table sets: a field policy is evaluated
 # with its own field. The paper's reward puts no weight on the terms these keys shape, so the
 # score is the same as without them.
-FIELD_SHAPE_KEYS = ("tracking_horizontal_ratio", "tracking_horizontal_cap", "attitude_target_time",
-                    "attitude_target_max_tilt_deg")
+FIELD_SHAPE_KEYS = ("tracking_horizontal_ratio", "tracking_horizontal_cap", "tracking_horizontal_cap_offset",
+                    "attitude_target_time", "attitude_target_max_tilt_deg")
 
 
 def policy_env_differences(env_kwargs: dict[str, Any]) -> list[str]:

@@ -303,6 +303,10 @@ class RewardParams:
     tracking_horizontal_cap: float = _f(
         0.25, "|v_h| <= cap |v_y| of the field: never flatter than ~76 deg from the horizontal",
         lo=0.0, hi=1e6)
+    tracking_horizontal_cap_offset: float = _f(
+        0.0, "m/s: the cap is cap (|v_y| - this); at the touchdown speed (1 m/s) the field is "
+        "vertical at the pad, so a steep cap asks for no sideways touchdown (C1: < 1 m/s); 0 = "
+        "cap |v_y|", lo=0.0, hi=100.0)
     # -- terminal: graded end state and touchdown bonus --
     terminal_velocity: float = _f(0.0, "c_v, per m/s of |v_T - (0, -v_td, 0)| when an episode ends",
                                   lo=0.0, hi=1e3)

@@ -61,10 +61,10 @@ TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the tas
  C_TRACKING, C_TRACKING_REWARD, C_TR_A, C_TR_VTD, C_TR_VTD2, C_TR_2A, C_TR_RATIO, C_TR_MIN_TIME,
  C_TR_CAP, C_TR_W, C_TR_FLOOR, C_TR_RELATIVE, C_USES_FIELD,
  C_ATT_TILT, C_ATT_RATE, C_ATT_TAU, C_ATT_TAN, C_GRAVITY,
- C_PAPER_OBS, C_OBS_BOUND) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22,
+ C_PAPER_OBS, C_OBS_BOUND, C_TR_CAP_OFFSET) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22,
                               23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39,
-                              40, 41, 42, 43)
-C_SIZE = 44
+                              40, 41, 42, 43, 44)
+C_SIZE = 45
 
 
 def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
@@ -101,6 +101,7 @@ def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
     c[C_TR_RATIO] = rw.tracking_horizontal_ratio
     c[C_TR_MIN_TIME] = HORIZONTAL_MIN_TIME
     c[C_TR_CAP] = rw.tracking_horizontal_cap
+    c[C_TR_CAP_OFFSET] = rw.tracking_horizontal_cap_offset
     c[C_TR_W] = rw.tracking_horizontal_weight
     c[C_TR_FLOOR] = INCOME_SPEED_FLOOR
     c[C_TR_RELATIVE] = INCOME_RELATIVE
@@ -231,7 +232,7 @@ def _tracking_velocity(s, c, out):
     v0 = -s[0] / tau_h
     v2 = -s[2] / tau_h
     speed_h = _norm3(v0, 0.0, v2)
-    cap = c[C_TR_CAP] * descent
+    cap = c[C_TR_CAP] * max(descent - c[C_TR_CAP_OFFSET], 0.0)
     factor = min(speed_h, cap) / max(speed_h, 1e-12)
     out[0] = v0 * factor
     out[1] = -descent

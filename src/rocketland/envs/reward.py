@@ -64,8 +64,11 @@ def tracking_velocity(states: np.ndarray, rw) -> np.ndarray:
     ``v_h = -r_h / tau_h`` with ``tau_h = max(c t_go, tau_min)`` (c =
     ``tracking_horizontal_ratio``: on the field the offset shrinks as t_go^2, a constant
     horizontal deceleration), so the offset is flown out before the last metres; ``|v_h|``
-    capped at ``tracking_horizontal_cap |v_y|``, so a learner lagging behind the field is not
-    asked for a flat, high-tilt dash and near the pad the field is vertical.
+    capped at ``tracking_horizontal_cap (|v_y| - tracking_horizontal_cap_offset)``, so a
+    learner lagging behind the field is not asked for a flat, high-tilt dash and near the pad
+    the field is vertical. With the offset at ``v_td`` the cap reaches zero at the pad: without
+    it a steep cap asks for up to ``cap sqrt(v_td^2 + 2 a 0.5 m)`` sideways at touchdown (1.3
+    m/s at cap 0.4), where C1 allows 1 m/s.
     """
     a, v_td = TRACKING_DECELERATION, TOUCHDOWN_SPEED
     height = np.maximum(states[:, 1], 0.0)
@@ -75,7 +78,7 @@ def tracking_velocity(states: np.ndarray, rw) -> np.ndarray:
     v = -states[:, 0:3] / tau_h[:, None]
     v[:, 1] = 0.0
     speed_h = np.linalg.norm(v, axis=1)
-    cap = rw.tracking_horizontal_cap * descent
+    cap = rw.tracking_horizontal_cap * np.maximum(descent - rw.tracking_horizontal_cap_offset, 0.0)
     v *= (np.minimum(speed_h, cap) / np.maximum(speed_h, 1e-12))[:, None]
     v[:, 1] = -descent
     return v
@@ -246,7 +249,8 @@ TERMS = (
     RewardTerm("angle", angle_term, ("angle", "angle_sigma_deg"), True),
     RewardTerm("tracking", tracking_term,
                ("tracking", "tracking_reward", "tracking_horizontal_weight",
-                "tracking_horizontal_ratio", "tracking_horizontal_cap"), False),
+                "tracking_horizontal_ratio", "tracking_horizontal_cap",
+                "tracking_horizontal_cap_offset"), False),
     RewardTerm("terminal", terminal_term,
                ("terminal_velocity", "terminal_position", "touchdown_bonus", "touchdown_bonus_speed_scale",
                 "touchdown_bonus_miss_scale", "touchdown_horizontal_weight"), False),
