@@ -57,3 +57,13 @@ def test_a_setting_that_is_now_fixed_is_read_when_it_asks_for_what_remains():
         config_from_dict({"run": {"deterministic_torch": False}})
     with pytest.raises(ValueError, match="imitation.bc_anneal_steps is no longer a setting"):
         config_from_dict({"imitation": {"bc_anneal_steps": 1000}})
+
+
+def test_the_parallel_off_policy_recipes_learn_ppos_task():
+    """SD3, TD3 and DDPG are compared with PPO on one task: their recipes' env settings
+    (observation, training reward, start curriculum, limits) are PPO's, so a change to
+    one recipe's task that the others miss fails here."""
+    root = Path(__file__).resolve().parents[1] / "configs"
+    ppo = load_config(root / "ppo_rocket.toml").env_kwargs
+    for name in ("sd3_rocket.toml", "td3_rocket.toml", "ddpg_rocket.toml"):
+        assert load_config(root / name).env_kwargs == ppo, name
