@@ -236,24 +236,13 @@ def test_teacher_thrust_reserve_is_validated():
         config_from_dict({"imitation": {"teacher_thrust_reserve": 0.9}}, "sd3")
 
 
-def test_flight_action_noise_perturbs_the_flown_action_not_the_label():
-    """DART noise: the executed action is the teacher's label plus seeded noise of about the
-    asked size (clipped to [-1, 1]); the label stays the teacher's on the state reached; the
-    same seed flies the same flight, and no noise flies the label itself."""
+def test_a_teacher_flight_flies_its_labels_and_the_removed_flight_noise_is_refused():
+    """The teacher's flight executes its own labels; noise on the labelled flights (DART) is
+    no longer a setting: old files read at 0, any other value refused by name."""
     from rocketland.imitation import fly_labelled
 
-    def fly(noise, seed=11):
-        return fly_labelled("rocketland/RocketLanding-v0", {"observation": "extended"}, seed,
-                            None, (16, 16), {}, noise)
-
-    clean, noisy, again = fly(0.0), fly(0.2), fly(0.2)
+    clean = fly_labelled("rocketland/RocketLanding-v0", {"observation": "extended"}, 11, None, (16, 16), {})
     np.testing.assert_array_equal(clean["actions"], clean["teacher_actions"])
-    np.testing.assert_array_equal(noisy["actions"], again["actions"])
-    assert np.all(np.abs(noisy["actions"]) <= 1.0)
-    residual = noisy["actions"] - noisy["teacher_actions"]
-    inside = np.all(np.abs(noisy["teacher_actions"]) < 0.6, axis=1)  # rows the clip cannot touch
-    assert 0.17 < residual[inside].std() < 0.23, residual[inside].std()
-    assert abs(residual[inside].mean()) < 0.03
-    assert noisy["success"]  # the teacher recovers from noise of the learner's size
+    assert config_from_dict({"imitation": {"flight_action_noise": 0.0}}, "sd3") == config_from_dict({}, "sd3")
     with pytest.raises(ValueError, match="imitation.flight_action_noise"):
         config_from_dict({"imitation": {"flight_action_noise": -0.1}}, "sd3")

@@ -61,7 +61,7 @@ def test_ppo_loss_matches_a_hand_computation():
     old_logp = torch.tensor([-1.0, -2.5])
     advantages = torch.tensor([1.0, -1.0])
     returns = torch.tensor([1.0, 0.0])
-    loss, info = agent.loss(obs, actions, old_logp, advantages, returns, torch.zeros(2))
+    loss, info = agent.loss(obs, actions, old_logp, advantages, returns)
     # normaliser starts at mean 0, var 1: obs pass unchanged
     std = 0.5
     pg, vl = [], []

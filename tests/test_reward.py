@@ -103,6 +103,14 @@ def test_retired_agent_run_and_imitation_settings_go_through_the_same_mechanism(
                               ("imitation", "bc_anneal_steps", 500)):
         with pytest.raises(ValueError, match=rf"{table}\.{key} is no longer a setting"):
             config_from_dict({table: {key: value}})
+    ppo = config_from_dict({"agent": {"algo": "ppo", "clip_vloss": False, "target_kl": 0.02}})
+    assert ppo == config_from_dict({"agent": {"algo": "ppo"}})
+    with pytest.raises(ValueError, match=r"agent\.clip_vloss = true"):
+        config_from_dict({"agent": {"algo": "ppo", "clip_vloss": True}})
+    with pytest.raises(ValueError, match="agent.lr_schedule = 'kl' is not allowed"):
+        config_from_dict({"agent": {"algo": "ppo", "lr_schedule": "kl"}})
+    with pytest.raises(ValueError, match=r"agent\.max_grad_norm = 1\.0"):
+        config_from_dict({"agent": {"max_grad_norm": 1.0}})
     with pytest.warns(DeprecationWarning, match="agent.train_precision"):
         assert config_from_dict({"agent": {"train_precision": "fp32"}}).agent.precision == "fp32"
     with pytest.raises(ValueError, match="agent.target_precision"):

@@ -90,6 +90,8 @@ class ImitationConfig:
     section: ClassVar[str] = "imitation"
     retired: ClassVar[dict[str, Retired]] = {
         "bc_anneal_steps": Retired("the cloning term is kept throughout RL; no recipe faded it", keeps=(0,)),
+        "flight_action_noise": Retired("noise on the labelled flights (DART) was removed; no recipe "
+                                       "used it (docs/results.md)", keeps=(0.0,)),
     }
 
     teacher: str = _f("", "'' = no teacher (pure RL, as the paper); 'gfold' = the guidance "
@@ -112,11 +114,6 @@ class ImitationConfig:
                             lo=0, hi=1000)
     dagger_episodes: int = _f(40, "landings flown by the learner per DAgger round", lo=1,
                               hi=100_000)
-    flight_action_noise: float = _f(
-        0.0, "std of Gaussian noise added to the executed action (in [-1, 1] units) of every "
-        "labelled flight, the teacher's and the learner's (DART, Laskey et al. 2017): the teacher "
-        "then also labels the way back from errors of about the learner's size; 0 = none",
-        lo=0.0, hi=1.0)
     fit_steps: int = _f(10_000, "least-squares steps on all labels after each round",
                         lo=1, hi=10**9)
     fit_lr: float = _f(1e-3, "Adam step size of the fit", lo=1e-8, hi=1.0)

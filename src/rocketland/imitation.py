@@ -43,7 +43,6 @@ from rocketland.rollout import ActionScaler, evaluate, evaluation_env_kwargs, ma
 TEACHER_ENV_PREFIX = "rocketland/"
 ROUND_SEED_STRIDE = 100_003  # flight seeds of round k: base + k * stride + i
 VALIDATION_SEED = 3_000_000  # validation landing i resets with this + i (select_episodes)
-NOISE_STREAM = 7  # a flight's action noise: its own generator, seeded (flight seed, this)
 
 
 def flight_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
@@ -54,15 +53,12 @@ def flight_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
 
 class LabelledFlight:
     """A controller for :func:`rocketland.evaluation.run_episode`: the learner flies (the
-    teacher where there is no learner), the teacher labels every state either way, and
-    ``action_noise`` > 0 adds Gaussian noise of that std to every executed action (clipped to
-    [-1, 1]), so that the labels include the way back from small errors (DART, Laskey et al.
-    2017)."""
+    teacher where there is no learner), the teacher labels every state either way."""
 
     name = "labelled flight"
 
-    def __init__(self, teacher: Any, actor: Actor | None, action_noise: float, rng: np.random.Generator):
-        self.teacher, self.actor, self.action_noise, self.rng = teacher, actor, action_noise, rng
+    def __init__(self, teacher: Any, actor: Actor | None):
+        self.teacher, self.actor = teacher, actor
         self.env_kwargs = teacher.env_kwargs
         self.label: np.ndarray | None = None
 
@@ -76,20 +72,16 @@ class LabelledFlight:
         else:
             with torch.no_grad():
                 action = self.actor(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
-        if self.action_noise > 0.0:
-            action = np.clip(action + self.action_noise * self.rng.standard_normal(len(action)),
-                             -1.0, 1.0).astype(np.float32)
         return action
 
 
 def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
                  actor_state: dict[str, torch.Tensor] | None,
-                 hidden_sizes: tuple[int, ...], teacher_settings: dict[str, Any],
-                 action_noise: float = 0.0) -> dict[str, Any]:
+                 hidden_sizes: tuple[int, ...], teacher_settings: dict[str, Any]) -> dict[str, Any]:
     """One landing from the env's own start for ``seed``, flown by :class:`LabelledFlight`
-    (the learner if ``actor_state`` is given, else the teacher; noise seeded by ``seed``)
-    through the evaluation's episode loop. Returns the transitions (the executed action in
-    ``actions``, the teacher's in ``teacher_actions``), ``success`` and ``end_reason``."""
+    (the learner if ``actor_state`` is given, else the teacher) through the evaluation's
+    episode loop. Returns the transitions (the executed action in ``actions``, the teacher's
+    in ``teacher_actions``), ``success`` and ``end_reason``."""
     import gymnasium as gym
 
     import rocketland.envs  # noqa: F401  (registers the env in a spawned worker)
@@ -103,7 +95,7 @@ def fly_labelled(env_id: str, env_kwargs: dict[str, Any], seed: int,
         actor = Actor(obs_dim, act_dim, hidden_sizes)
         actor.load_state_dict(actor_state)
     teacher = GuidanceController(env_kwargs=env_kwargs, settings=teacher_settings)
-    flight = LabelledFlight(teacher, actor, action_noise, np.random.default_rng([seed, NOISE_STREAM]))
+    flight = LabelledFlight(teacher, actor)
     rows: dict[str, list] = {k: [] for k in ("obs", "actions", "teacher_actions", "rewards",
                                              "next_obs", "terminated")}
 
@@ -197,8 +189,7 @@ def pretrain(agent: OffPolicyAgent, cfg: TrainConfig, buffer, *,
             if k > 0:
                 learner = {n: t.detach().cpu().clone() for n, t in agent.actors[0].state_dict().items()}
                 count = im.dagger_episodes
-            jobs = [(run.env_id, cfg.env_kwargs, s, learner, hidden, teacher_settings,
-                     im.flight_action_noise)
+            jobs = [(run.env_id, cfg.env_kwargs, s, learner, hidden, teacher_settings)
                     for s in flight_seeds(run.seed, k, count)]
             flights = pool.map(_fly_star, jobs)
             for f in flights:

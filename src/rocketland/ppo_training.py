@@ -161,7 +161,7 @@ class PPOTrainer(RunBase):
             adv, returns = gae(buf["rewards"], buf["values"], buf["dones"], next_value, pc.gamma, pc.gae_lambda)
             batch = {"obs": buf["obs"].reshape(-1, self.obs_dim), "actions": buf["actions"].reshape(-1, self.act_dim),
                      "logp": buf["logp"].reshape(-1), "advantages": adv.reshape(-1),
-                     "returns": returns.reshape(-1), "values": buf["values"].reshape(-1)}
+                     "returns": returns.reshape(-1)}
             metrics = self.agent.update(batch, self.rng)
             # the normaliser learns the rollout's observations after the update, so that a
             # rollout and its update see the same normalisation (the first ratio is exactly 1)

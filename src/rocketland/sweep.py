@@ -73,8 +73,8 @@ def require(module: str, what: str) -> Any:
 
 def parse_override(text: str) -> tuple[str, Any]:
     """``"agent.gamma=0.99"`` -> ``("agent.gamma", 0.99)``. The value is read as a TOML value
-    (``[64, 64]``, ``true``, ``1e-3``, ``"kl"``); anything TOML cannot read is a plain string
-    (``agent.lr_schedule=kl``). Keys are ``section.field`` (sections :data:`OVERRIDE_SECTIONS`,
+    (``[64, 64]``, ``true``, ``1e-3``, ``"constant"``); anything TOML cannot read is a plain string
+    (``agent.lr_schedule=constant``). Keys are ``section.field`` (sections :data:`OVERRIDE_SECTIONS`,
     ``env_kwargs`` nested as deep as its tables go) or ``preset``."""
     key, sep, raw = text.partition("=")
     key = key.strip()

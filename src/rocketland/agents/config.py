@@ -32,6 +32,14 @@ RETIRED_AGENT_SETTINGS = {
     "batched_pair_targets": Retired("SD3 always computes both pairs' targets together", keeps=(True,)),
     "train_precision": Retired("replaced by agent.precision", becomes="precision"),
     "target_precision": Retired("replaced by agent.precision", ignores=("auto", "bf16", "fp32")),
+    "max_grad_norm": Retired("none of DDPG, TD3 and SD3 clips gradients; no recipe did", keeps=(0.0,)),
+}
+# PPOConfig settings of earlier versions, likewise
+RETIRED_PPO_SETTINGS = {
+    "clip_vloss": Retired("the value loss is not clipped (Andrychowicz et al. 2021 found clipping no "
+                          "help); no recipe clipped it", keeps=(False,)),
+    "target_kl": Retired("the target of the removed 'kl' learning-rate schedule, which no recipe used",
+                         keeps=(0.02,)),
 }
 
 
@@ -104,8 +112,6 @@ class AgentConfig:
         "PPO), updated on every vector step's observations, saved in checkpoints and baked into "
         "the policy file's networks; off = the networks see the env's observations as they are "
         "(the shipped recipes)")
-    max_grad_norm: float = _f(
-        0.0, "gradient-norm clipping, 0 = off (none of DDPG/TD3/SD3 clip)", lo=0.0, hi=1e9)
 
     @property
     def actor_widths(self) -> tuple[int, ...]:
@@ -120,6 +126,7 @@ class PPOConfig:
     name the measurement where one was made (docs/results.md)."""
 
     section: ClassVar[str] = "agent"
+    retired: ClassVar[dict[str, Retired]] = RETIRED_PPO_SETTINGS
 
     algo: str = _f("ppo", "the on-policy reference", choices=("ppo",))
     hidden_sizes: tuple[int, ...] = _f(
@@ -132,20 +139,14 @@ class PPOConfig:
     gae_lambda: float = _f(0.95, "CleanRL / Schulman et al. 2016", lo=0.0, hi=1.0)
     learning_rate: float = _f(3e-4, "CleanRL (Adam, eps 1e-5)", lo=1e-8, hi=1.0)
     lr_schedule: str = _f("linear", "'linear' = decay to lr_final_fraction over total_steps "
-                          "(CleanRL's anneal_lr); 'kl' = divide by 1.5 when the epoch-mean KL "
-                          "exceeds 2 target_kl, multiply when below half; 'constant'",
-                          choices=("linear", "kl", "constant"))
+                          "(CleanRL's anneal_lr); 'constant'", choices=("linear", "constant"))
     lr_final_fraction: float = _f(0.05, "linear schedule ends at this fraction of learning_rate "
                                   "(not 0: the last rollouts still learn)", lo=0.0, hi=1.0)
-    target_kl: float = _f(0.02, "the 'kl' schedule's target", lo=1e-6, hi=10.0)
     update_epochs: int = _f(4, "passes over each rollout (CleanRL 10 at 2k samples; 32k samples "
                             "need fewer)", lo=1, hi=100)
     num_minibatches: int = _f(4, "minibatches per epoch: 8,192 samples each at the defaults",
                               lo=1, hi=100_000)
     clip_coef: float = _f(0.2, "CleanRL / PPO paper", lo=0.0, hi=10.0)
-    clip_vloss: bool = _f(False, "CleanRL clips the value update to +-clip_coef; off: "
-                          "Andrychowicz et al. 2021 found it no help, and with returns of tens it "
-                          "holds the critic back")
     vf_coef: float = _f(0.5, "CleanRL", lo=0.0, hi=100.0)
     ent_coef: float = _f(0.0, "CleanRL's continuous-action default", lo=0.0, hi=10.0)
     max_grad_norm: float = _f(0.5, "CleanRL", lo=0.0, hi=1e9)
@@ -205,5 +206,6 @@ def agent_config(values: dict[str, Any], algo: str | None = None,
     return agent
 
 
-__all__ = ["ALGOS", "OFF_POLICY_ALGOS", "PRESETS", "RETIRED_AGENT_SETTINGS", "SD3_ACTION_SELECTIONS",
+__all__ = ["ALGOS", "OFF_POLICY_ALGOS", "PRESETS", "RETIRED_AGENT_SETTINGS", "RETIRED_PPO_SETTINGS",
+           "SD3_ACTION_SELECTIONS",
            "AgentConfig", "PPOConfig", "agent_config", "preset"]

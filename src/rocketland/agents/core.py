@@ -92,13 +92,9 @@ class OffPolicyAgent:
             return contextlib.nullcontext()
         return torch.autocast(self.device.type, dtype=self.dtype)
 
-    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor,
-              nets: list[torch.nn.Module]) -> None:
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if self.cfg.max_grad_norm > 0:  # each network clipped on its own norm
-            for net in nets:
-                torch.nn.utils.clip_grad_norm_(net.parameters(), self.cfg.max_grad_norm)
         optimizer.step()
 
     def _actor_loss(self, actor: Actor, critic: Critic, obs: torch.Tensor,
@@ -308,7 +304,7 @@ class TD3Agent(OffPolicyAgent):
         with self.autocast():
             current = [critic(b["obs"], b["actions"]).float() for critic in self.critics]
         losses = [F.mse_loss(q, target) for q in current]
-        self._step(self.critic_opt, sum(losses), self.critics)
+        self._step(self.critic_opt, sum(losses))
         metrics = {"losses/qf1_loss": losses[0].detach(),
                    "losses/qf1_values": current[0].detach().mean()}
         if self.n_critics > 1:
@@ -318,7 +314,7 @@ class TD3Agent(OffPolicyAgent):
             if update_actor:
                 with self.autocast():
                     actor_loss = self._actor_loss(self.actor, self.critics[0], b["obs"], cloning_t)
-                self._step(self.actor_opt, actor_loss, [self.actor])
+                self._step(self.actor_opt, actor_loss)
                 metrics["losses/actor_loss"] = actor_loss.detach()
             for critic, target_net in zip(self.critics, self.critic_targets, strict=True):
                 polyak_update(target_net, critic, self.cfg.tau)
@@ -410,7 +406,7 @@ class SD3Agent(OffPolicyAgent):
         with self.autocast():
             q = [critic(b["obs"], b["actions"]).float() for critic in self.critics]
         critic_losses = [F.mse_loss(q[i], targets[i]) for i in range(2)]
-        self._step(self.critic_opt, critic_losses[0] + critic_losses[1], self.critics)
+        self._step(self.critic_opt, critic_losses[0] + critic_losses[1])
         metrics: dict[str, torch.Tensor] = {}
         for i in range(2):
             metrics[f"losses/qf{i + 1}_loss"] = critic_losses[i].detach()
@@ -420,7 +416,7 @@ class SD3Agent(OffPolicyAgent):
             with self.autocast():
                 actor_losses = [self._actor_loss(self.actors[i], self.critics[i], b["obs"], cloning_t)
                                 for i in range(2)]
-            self._step(self.actor_opt, actor_losses[0] + actor_losses[1], self.actors)
+            self._step(self.actor_opt, actor_losses[0] + actor_losses[1])
             metrics["losses/actor_loss"] = actor_losses[0].detach()
             metrics["losses/actor2_loss"] = actor_losses[1].detach()
         # 3. targets

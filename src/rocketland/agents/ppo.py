@@ -149,7 +149,7 @@ class PPOAgent:
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(self.actor.obs_norm(obs)).squeeze(-1)
 
-    def loss(self, obs, actions, old_logp, advantages, returns, old_values):
+    def loss(self, obs, actions, old_logp, advantages, returns):
         """The PPO loss on one minibatch (raw observations), and its diagnostics."""
         cfg = self.cfg
         x = self.actor.obs_norm(obs)
@@ -161,11 +161,7 @@ class PPOAgent:
         adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         pg_loss = torch.max(-adv * ratio, -adv * torch.clamp(ratio, 1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
         values = self.critic(x).squeeze(-1)
-        v_loss = (values - returns) ** 2
-        if cfg.clip_vloss:
-            clipped = old_values + torch.clamp(values - old_values, -cfg.clip_coef, cfg.clip_coef)
-            v_loss = torch.max(v_loss, (clipped - returns) ** 2)
-        v_loss = 0.5 * v_loss.mean()
+        v_loss = 0.5 * ((values - returns) ** 2).mean()
         entropy = dist.entropy().sum(-1).mean()
         loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
         with torch.no_grad():
@@ -187,8 +183,7 @@ class PPOAgent:
             perm = torch.as_tensor(rng.permutation(size), device=self.device)
             for start in range(0, mb * cfg.num_minibatches, mb):
                 idx = perm[start:start + mb]
-                loss, info = self.loss(*(batch[k][idx] for k in
-                                         ("obs", "actions", "logp", "advantages", "returns", "values")))
+                loss, info = self.loss(*(batch[k][idx] for k in ("obs", "actions", "logp", "advantages", "returns")))
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
@@ -198,12 +193,6 @@ class PPOAgent:
         out = {k: float(v) for k, v in info.items()}
         out["losses/approx_kl_mean"] = float(np.mean(kls))
         out["charts/action_std"] = float(self.std().detach().mean())
-        if cfg.lr_schedule == "kl":
-            group = self.optimizer.param_groups[0]
-            if out["losses/approx_kl_mean"] > 2.0 * cfg.target_kl:
-                group["lr"] = max(group["lr"] / 1.5, 1e-6)
-            elif out["losses/approx_kl_mean"] < 0.5 * cfg.target_kl:
-                group["lr"] = min(group["lr"] * 1.5, cfg.learning_rate * 3)
         out["charts/learning_rate"] = float(self.optimizer.param_groups[0]["lr"])
         return out
 
