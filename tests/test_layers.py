@@ -85,7 +85,9 @@ def test_the_package_has_no_import_cycle():
     assert cycles(import_graph()) == []
 
 
-LOWER_LAYERS = {  # a layer and the package layers it may import
+# modules under every layer: small utilities that import no other package module
+FOUNDATION = {"rocketland.fields", "rocketland.io"}
+LOWER_LAYERS = {  # a layer and the package layers it may import (the foundation besides)
     "rocketland.physics": {"rocketland.physics"},
     "rocketland.envs": {"rocketland.physics", "rocketland.envs"},
     "rocketland.agents": {"rocketland.agents", "rocketland.io"},
@@ -93,12 +95,30 @@ LOWER_LAYERS = {  # a layer and the package layers it may import
 }
 
 
+def upward_imports(graph: dict[str, set[str]], layer: str) -> set[tuple[str, str]]:
+    """(module, target) pairs where a module of ``layer`` imports a package module outside its
+    allowed layers (the package ``__init__`` itself, ``rocketland``, and the foundation are
+    allowed)."""
+    allowed = LOWER_LAYERS[layer] | FOUNDATION
+    return {(m, t) for m, targets in graph.items() if m == layer or m.startswith(layer + ".")
+            for t in targets
+            if t != "rocketland" and not any(t == a or t.startswith(a + ".") for a in allowed)}
+
+
+def test_the_layer_check_finds_a_planted_upward_import():
+    graph = {"rocketland.envs.task": {"rocketland.physics.dynamics", "rocketland.evaluation"},
+             "rocketland.envs.config": {"rocketland", "rocketland.envs.task"}}
+    assert upward_imports(graph, "rocketland.envs") == {("rocketland.envs.task", "rocketland.evaluation")}
+
+
+def test_the_foundation_imports_no_package_module():
+    graph = import_graph()
+    assert {m: graph[m] for m in FOUNDATION if graph[m]} == {}
+
+
 @pytest.mark.parametrize("layer", sorted(LOWER_LAYERS))
 def test_a_layer_imports_only_the_layers_below_it(layer):
-    graph = import_graph()
-    allowed = LOWER_LAYERS[layer] | {"rocketland"}
-    wrong = {(m, t) for m, targets in graph.items() if m == layer or m.startswith(layer + ".")
-             for t in targets if not any(t == a or t.startswith(a + ".") for a in allowed)}
+    wrong = upward_imports(import_graph(), layer)
     assert not wrong, wrong
 
 
