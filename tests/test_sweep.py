@@ -213,7 +213,9 @@ def test_a_killed_sweep_reruns_to_the_report_of_an_uninterrupted_one(tmp_path, m
     proc = subprocess.Popen([sys.executable, "-m", "rocketland", *_sweep_args(recipes, killed)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
+        # a generous deadline: the loop leaves as soon as the state is there (seconds on a
+        # quiet machine), and on a loaded one Ray's start alone can take minutes
+        deadline = time.monotonic() + 900
         state: dict[str, str] = {}
         # kill once a run has finished and another is between checkpoints
         while time.monotonic() < deadline and proc.poll() is None:
@@ -222,6 +224,8 @@ def test_a_killed_sweep_reruns_to_the_report_of_an_uninterrupted_one(tmp_path, m
                 break
             time.sleep(0.05)
         assert proc.poll() is None, f"the sweep ended before it could be killed: {proc.stderr.read()}"
+        assert "finished" in state.values() and "checkpoint" in state.values(), \
+            f"no run finished with another between checkpoints within the deadline: {state}"
         # the sweep and every process under it (Ray's raylet and workers run in sessions of
         # their own) at once, as a crash of the machine would: a worker left alive a moment
         # longer could finish the run that is between checkpoints
