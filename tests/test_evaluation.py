@@ -91,6 +91,16 @@ def test_figures_are_produced(tiny_result, tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_every_figure_names_the_cpu_that_drew_it():
+    from rocketland import plots
+    from rocketland.io import cpu_description
+
+    fig, _ = plots._figure(1, 1)
+    plots._stamp(fig)
+    assert [t.get_text() for t in fig.texts] == [f"drawn on {cpu_description()}"]
+    assert cpu_description().endswith(" cores") and len(cpu_description()) > len(" cores") + 3
+
+
 def test_unknown_controller_and_bad_policy_give_clear_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="unknown controller 'sd4'"):
         evaluation.make_controller("sd4")

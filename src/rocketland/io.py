@@ -119,3 +119,22 @@ def progress_rows(metrics_csv: str | Path, limit: int | None = None) -> list[tup
         elif tag == "charts/success_rate" and rows:
             rows[-1][4] = float(value)
     return [tuple(r) for r in rows]
+
+
+def cpu_description() -> str:
+    """This machine's CPU model and core count ("AMD EPYC 7B13, 2 cores"): the model name from
+    /proc/cpuinfo where there is one, else what :mod:`platform` knows. Figures and training
+    records carry it, because timings and the speed of a learning curve depend on the CPU."""
+    import platform
+
+    model = ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    model = model or platform.processor() or platform.machine() or "unknown CPU"
+    return f"{model}, {os.cpu_count()} cores"

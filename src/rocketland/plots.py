@@ -20,6 +20,14 @@ def _figure(*args, **kwargs):
     return plt.subplots(*args, **kwargs)
 
 
+def _stamp(fig) -> None:
+    """A footer naming the machine that drew the figure (the standard for every figure)."""
+    from rocketland.io import cpu_description
+
+    fig.text(0.995, 0.002, f"drawn on {cpu_description()}", ha="right", va="bottom", fontsize=6,
+             color="0.45")
+
+
 def _save(fig, path: Path) -> Path:
     import io
 
@@ -27,6 +35,7 @@ def _save(fig, path: Path) -> Path:
 
     from rocketland.io import atomic_write_bytes
 
+    _stamp(fig)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)

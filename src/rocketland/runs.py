@@ -276,7 +276,10 @@ def machine_description() -> dict[str, Any]:
     """Where a run trained: recorded in checkpoints and next to exported weights."""
     import platform
 
+    from rocketland.io import cpu_description
+
     return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu": cpu_description(),
             "cpu_count": os.cpu_count(), "python": platform.python_version(),
             "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
 
