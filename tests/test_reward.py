@@ -144,3 +144,27 @@ def test_a_field_policy_file_naming_a_retired_field_setting_loads_only_at_its_no
         else:
             with pytest.raises(ValueError, match=r"reward\.tracking_deceleration = 7\.0"):
                 load_policy_controller(tmp_path / "ppo.json")
+
+
+def test_field_shape_is_what_the_field_and_its_thrust_direction_read():
+    """evaluation keeps reward.FIELD_SHAPE of a field policy's training reward: it must name
+    every RewardParams field the field (tracking_velocity) and its thrust direction
+    (attitude_target) read, or a new one would silently show the policy another field."""
+    from rocketland.envs.reward import FIELD_SHAPE, attitude_target
+
+    read: set[str] = set()
+
+    class Recording:
+        def __init__(self, params):
+            self._params = params
+
+        def __getattr__(self, name):
+            read.add(name)
+            return getattr(self._params, name)
+
+    rw = Recording(RewardParams(attitude_target_time=2.0))
+    states = np.zeros((3, 14))
+    states[:, 0:3] = [[300.0, 1000.0, -200.0], [5.0, 0.5, 2.0], [-40.0, 50.0, 10.0]]
+    states[:, 3:6] = [[1.0, -150.0, 2.0], [0.2, -1.0, 0.1], [3.0, -20.0, -1.0]]
+    attitude_target(states, None, rw)
+    assert read == set(FIELD_SHAPE)

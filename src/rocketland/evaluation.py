@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from rocketland.envs import ENV_ID, TERM_NAMES, LandingConfig, LandingTask, RewardParams
+from rocketland.envs.reward import FIELD_SHAPE
 
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
 REWARD_TERMS = TERM_NAMES  # the paper's six, then the training terms (off by default)
@@ -162,8 +163,7 @@ POLICY_ENV_MARK = "+policy-env"  # suffix of a controller flown in its own file'
 # the field's thrust direction, whose shape the reward table sets: a field policy is evaluated
 # with its own field. The paper's reward puts no weight on the terms these keys shape, so the
 # score is the same as without them.
-FIELD_SHAPE_KEYS = ("tracking_horizontal_ratio", "tracking_horizontal_cap", "tracking_horizontal_cap_offset",
-                    "attitude_target_time", "attitude_target_max_tilt_deg")
+FIELD_SHAPE_KEYS = FIELD_SHAPE
 
 
 def policy_env_differences(env_kwargs: dict[str, Any]) -> list[str]:

@@ -102,6 +102,13 @@ def attitude_target(states: np.ndarray, v_track: np.ndarray | None, rw,
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
+# The RewardParams fields that tracking_velocity and attitude_target read: the shape of the
+# field that the "field" observation shows a policy, so evaluation keeps them when it drops a
+# policy's training reward (tests/test_reward.py checks the list is what those functions read).
+FIELD_SHAPE = ("tracking_horizontal_ratio", "tracking_horizontal_cap", "tracking_horizontal_cap_offset",
+               "attitude_target_time", "attitude_target_max_tilt_deg")
+
+
 def failure_price(rw, end_reason: np.ndarray) -> np.ndarray:
     """``lambda_fail`` of each env's end reason: ``fail``, or its ``fail_by_reason`` entry."""
     price = np.full(end_reason.shape[0], rw.fail)
