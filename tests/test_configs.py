@@ -61,8 +61,8 @@ def test_a_setting_that_is_now_fixed_is_read_when_it_asks_for_what_remains():
 
 def test_the_parallel_off_policy_recipes_learn_ppos_task():
     """SD3, TD3 and DDPG are compared with PPO on one task: their recipes' env settings
-    (observation, training reward, start curriculum, limits) are PPO's, so a change to
-    one recipe's task that the others miss fails here."""
+    (observation, training reward, start curriculum, limits) are PPO's (all four include
+    configs/tasks/landing_alone.toml), so a recipe that changes its own task fails here."""
     root = Path(__file__).resolve().parents[1] / "configs"
     ppo = load_config(root / "ppo_rocket.toml").env_kwargs
     for name in ("sd3_rocket.toml", "td3_rocket.toml", "ddpg_rocket.toml"):
