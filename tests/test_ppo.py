@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 from tests.test_training import assert_same_weights, curve, final_weights
 
 from rocketland.agents import load_policy
@@ -151,3 +152,57 @@ def test_the_std_floor_falls_linearly_over_the_run(tmp_path):
         trainer.agent.log_std_floor = trainer._log_std_floor()
         assert trainer.agent.log_std_floor == pytest.approx(floor)
         assert torch.allclose(trainer.agent.std(), torch.full((trainer.act_dim,), math.exp(floor)))
+
+
+def test_keep_best_ships_the_networks_of_the_best_periodic_evaluation(tmp_path, monkeypatch):
+    """Scripted C1 rates 0.2, 0.6, 0.6, 0.1 at 512-2048 steps: policy.json holds the networks
+    evaluated at 1536 (the later of the two 0.6), and its record says so; without keep_best
+    it holds the last networks. A resumed keep_best run keeps the same ones."""
+    import rocketland.ppo_training as ppo_training
+
+    rates = {512: 0.2, 1024: 0.6, 1536: 0.6, 2048: 0.1}
+    seen: dict[int, dict[str, torch.Tensor]] = {}
+
+    def scripted_evaluate(actor, envs, scaler, seed):
+        trainer = actor.trainer
+        seen[trainer.global_step] = {k: v.clone() for k, v in trainer.agent.actor.state_dict().items()}
+        return {"eval/success_rate": rates[trainer.global_step]}
+
+    original_actor = ppo_training._DeterministicActor
+
+    def run(name, keep_best, stop_after=None, resume=False):
+        if resume:
+            trainer = PPOTrainer.resume(tmp_path / name, progress=False, tensorboard=False)
+        else:
+            trainer = PPOTrainer(ppo_config(eval_every=512, keep_best=keep_best), tmp_path / name,
+                                 progress=False, tensorboard=False)
+
+        class Actor(original_actor):
+            def __init__(self, agent):
+                super().__init__(agent)
+                self.trainer = trainer
+
+        monkeypatch.setattr(ppo_training, "_DeterministicActor", Actor)
+        monkeypatch.setattr(ppo_training, "evaluate", scripted_evaluate)
+        trainer.train(_stop_after=stop_after)
+        return tmp_path / name
+
+    def actor_weights(run_dir):
+        weights = load_file(run_dir / "policy.safetensors")
+        return {k.removeprefix("actor."): v for k, v in weights.items() if k.startswith("actor.")}
+
+    best = run("best", keep_best=True)
+    meta = json.loads((best / "policy.json").read_text())
+    assert meta["training"]["kept_eval"]["env_steps"] == 1536
+    assert meta["training"]["kept_eval"]["success_rate"] == 0.6
+    assert meta["training"]["env_steps"] == 2048
+    kept = actor_weights(best)
+    assert kept and all(torch.equal(kept[k], seen[1536][k]) for k in kept)
+    assert not all(torch.equal(kept[k], seen[2048][k]) for k in kept)
+    last = run("last", keep_best=False)
+    assert "kept_eval" not in json.loads((last / "policy.json").read_text())["training"]
+    final = actor_weights(last)
+    assert all(torch.equal(final[k], seen[2048][k]) for k in final)
+    run("cut", keep_best=True, stop_after=1536)  # crash after the 1536 evaluation, before 2048
+    resumed = actor_weights(run("cut", keep_best=True, resume=True))
+    assert all(torch.equal(resumed[k], kept[k]) for k in kept)

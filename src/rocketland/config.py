@@ -67,6 +67,12 @@ class RunConfig:
     checkpoint_every: int = _f(100_000, "env steps between checkpoints (0 = only at the end)",
                                lo=0, hi=10**12)
     log_every: int = _f(1_000, "env steps between loss/SPS log rows", lo=1, hi=10**12)
+    keep_best: bool = _f(
+        False, "policy.json holds the networks of the periodic evaluation with the highest C1 "
+        "rate (ties: the later one) instead of the last ones (SB3's EvalCallback best model); "
+        "they are chosen on the eval_seed cases, so the Table-2 cases of rocketland evaluate "
+        "--seed 0 stay unseen. The last networks stay in the newest checkpoint. Why: PPO's C1 "
+        "rate swings by 5-40 points between evaluations late in a run (docs/results.md)")
     init_policy: str = _f("", "policy file (.json) whose networks start the run instead of a "
                           "random init (a warm start: replay buffer and optimiser start empty; "
                           "its training record is kept); '' = from scratch")

@@ -23,7 +23,6 @@ import numpy as np
 import torch
 
 from rocketland.agents.config import PPOConfig
-from rocketland.agents.policy import save_policy
 from rocketland.agents.ppo import PPOAgent, gae
 from rocketland.config import TrainConfig
 from rocketland.rollout import evaluate
@@ -96,6 +95,7 @@ class PPOTrainer(RunBase):
         self.last_eval_step = self.global_step
         for tag, value in self.last_eval.items():
             self.log.log(self.global_step, tag, value)
+        self._keep_if_best()
         rate = self.last_eval.get("eval/success_rate")
         if self.first_success_mark is None and rate is not None and rate >= SUCCESS_MARK:
             self.first_success_mark = {"success_rate": rate, "env_steps": self.global_step,
@@ -193,8 +193,7 @@ class PPOTrainer(RunBase):
         record = training_record(self.cfg, self.global_step, self.episodes, self.agent.num_updates,
                                  self.wall_clock_s(), machine_description(), self.last_eval)
         record["first_eval_at_95"] = self.first_success_mark
-        save_policy(self.agent, self.run_dir, env_id=run.env_id, env_kwargs=self.cfg.env_kwargs,
-                    action_low=self.scaler.low, action_high=self.scaler.high, training=record)
+        self._save_final_policy(record)
         self.log.close()
         self.envs.close()
         self.eval_envs.close()

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rocketland.agents.policy import atomic_save_safetensors, load_safetensors
+from rocketland.agents.policy import atomic_save_safetensors, load_safetensors, save_policy
 from rocketland.config import TrainConfig, config_from_dict
 from rocketland.io import atomic_write, atomic_write_bytes, remove_stale_temporaries
 from rocketland.rollout import ActionScaler, episode_success, evaluation_env_kwargs, make_vector_env
@@ -350,6 +350,7 @@ class RunBase:
         self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.last_eval: dict[str, float] = {}
         self.last_eval_step: int | None = None  # env step of the newest logged evaluation
+        self.best_eval: dict[str, float] | None = None  # the kept periodic evaluation (keep_best)
         self.wall_clock_before = 0.0  # s of training in earlier processes (resumed runs)
         self._process_start = time.perf_counter()
 
@@ -376,6 +377,7 @@ class RunBase:
         self.recent_return.extend(float(x) for x in s["recent_return"])
         self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
         self.last_eval_step = s.get("last_eval_step")
+        self.best_eval = s.get("best_eval")
         self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
         self.rng.bit_generator.state = s["rng"]["numpy"]
         version, internal, gauss = s["rng"]["python"]
@@ -396,6 +398,7 @@ class RunBase:
             "recent_return": list(self.recent_return),
             "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
+            "best_eval": self.best_eval,
             "csv_offset": self.log.offset(),
             "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
             "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
@@ -403,6 +406,36 @@ class RunBase:
                     "agent_noise": "agent.safetensors:rng.noise_gen"},
             "config": self.cfg.to_dict(),
         }
+
+    def _keep_if_best(self) -> None:
+        """With ``run.keep_best``: write the networks just evaluated to ``best.json`` /
+        ``best.safetensors`` when their C1 rate ties or beats every earlier periodic
+        evaluation's (the later of equals wins: it has trained longer)."""
+        rate = self.last_eval.get("eval/success_rate")
+        if not self.cfg.run.keep_best or rate is None:
+            return
+        if self.best_eval is not None and rate < self.best_eval["success_rate"]:
+            return
+        self.best_eval = {"success_rate": rate, "env_steps": self.global_step,
+                          "wall_clock_s": round(self.wall_clock_s(), 1)}
+        save_policy(self.agent, self.run_dir, env_id=self.cfg.run.env_id,
+                    env_kwargs=self.cfg.env_kwargs, action_low=self.scaler.low,
+                    action_high=self.scaler.high, training={"kept_eval": self.best_eval},
+                    stem=BEST_STEM)
+
+    def _save_final_policy(self, record: dict[str, Any]) -> None:
+        """``policy.json``: the last networks, or with ``run.keep_best`` the kept ones (their
+        evaluation in ``record["kept_eval"]``); the record is the whole run's either way."""
+        best = self.run_dir / f"{BEST_STEM}.json"
+        if self.cfg.run.keep_best and self.best_eval is not None and best.exists():
+            meta = json.loads(best.read_text())
+            atomic_write_bytes(self.run_dir / "policy.safetensors", (self.run_dir / meta["weights"]).read_bytes())
+            meta["weights"] = "policy.safetensors"
+            meta["training"] = {**record, "kept_eval": self.best_eval}
+            atomic_write_bytes(self.run_dir / "policy.json", (json.dumps(meta, indent=2) + "\n").encode())
+            return
+        save_policy(self.agent, self.run_dir, env_id=self.cfg.run.env_id, env_kwargs=self.cfg.env_kwargs,
+                    action_low=self.scaler.low, action_high=self.scaler.high, training=record)
 
     def wall_clock_s(self) -> float:
         """Seconds this run has trained, summed over every process that resumed it."""
@@ -435,7 +468,9 @@ class RunBase:
         return post
 
 
-RUN_OUTPUTS = ("policy.json", "policy.safetensors", "metrics.csv", "config.json", "checkpoints", "tb")
+BEST_STEM = "best"  # run_dir/best.json: the networks run.keep_best keeps
+RUN_OUTPUTS = ("policy.json", "policy.safetensors", f"{BEST_STEM}.json", f"{BEST_STEM}.safetensors",
+               "metrics.csv", "config.json", "checkpoints", "tb")
 
 
 def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
@@ -460,6 +495,6 @@ def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
             target.unlink()
 
 
-__all__ = ["CHECKPOINT_FORMAT", "RUN_OUTPUTS", "Checkpoint", "MetricsLog", "RunBase", "check_new_run_dir",
+__all__ = ["BEST_STEM", "CHECKPOINT_FORMAT", "RUN_OUTPUTS", "Checkpoint", "MetricsLog", "RunBase", "check_new_run_dir",
            "checkpoint_config", "choose_num_threads", "configure_torch", "load_checkpoint", "machine_description",
            "resolve_device", "segment_seed", "training_record", "write_checkpoint"]

@@ -179,6 +179,7 @@ class Trainer(RunBase):
         self.last_eval_step = self.global_step
         for tag, value in self.last_eval.items():
             self.log.log(self.global_step, tag, value)
+        self._keep_if_best()
 
     def train(self, *, _stop_after: int | None = None) -> dict[str, Any]:
         """Run to ``run.total_steps`` env steps. ``_stop_after`` (tests) simulates a crash:
@@ -253,13 +254,11 @@ class Trainer(RunBase):
         if not run.eval_every or self.global_step % run.eval_every >= n:
             self._run_eval()  # always end with an evaluation of the final policy
         self.save_checkpoint()
-        save_policy(self.agent, self.run_dir, env_id=run.env_id, env_kwargs=self.cfg.env_kwargs,
-                    action_low=self.scaler.low, action_high=self.scaler.high,
-                    training=training_record(self.cfg, self.global_step, self.episodes,
-                                             self.agent.num_updates, self.wall_clock_s(),
-                                             machine_description(), self.last_eval,
-                                             {"init_policy": self.init_policy_record,
-                                              "imitation": self.imitation_record}))
+        self._save_final_policy(training_record(self.cfg, self.global_step, self.episodes,
+                                                self.agent.num_updates, self.wall_clock_s(),
+                                                machine_description(), self.last_eval,
+                                                {"init_policy": self.init_policy_record,
+                                                 "imitation": self.imitation_record}))
         self.log.close()
         self.envs.close()
         self.eval_envs.close()
