@@ -36,18 +36,26 @@ def test_absurd_finite_starts_are_refused_naming_the_field_and_range(spec, field
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"initial": {"angular_velocity": [1e300, 0, 0]}}, r"angular_velocity\[0\] must be in \[-100.0, 100.0\]"),
-    ({"initial": {"angular_velocity": [50.0, 0, 0]}}, r"initial.angular_velocity\[0\] must be in \[-20.0, 20.0\]"),
-    ({"initial": {"angular_velocity": [0, 0]}}, "angular_velocity must have 3 entries"),
+    ({"initial": {"angular_velocity": [1e300, 0, 0]}},
+     r"initial\.angular_velocity\[0\] = 1e\+300 is out of range; must be in \[-100.0, 100.0\]"),
+    ({"initial": {"angular_velocity": [50.0, 0, 0]}},
+     r"initial\.angular_velocity\[0\] = 50.0 is out of range; must be in \[-20.0, 20.0\]"),
+    ({"initial": {"angular_velocity": [0, 0]}}, r"initial\.angular_velocity must be a list of 3 numbers"),
     ({"initial": {"low_start_fraction": 0.5, "low_start_speed_factor": [2e4, 2e4]}},
-     r"low_start_speed_factor\[0\] must be in \[0.0, 10.0\]"),
+     r"initial\.low_start_speed_factor\[0\] = 20000.0 is out of range; must be in \[0.0, 10.0\]"),
     ({"initial": {"low_start_fraction": 0.5, "low_start_speed_factor": [5.0, 10.0],
                   "low_start_altitude": [30.0, 20000.0]}},
-     "the start speed bound is 3000 m/s"),
+     r"initial\.low_start_speed_factor\[1\] = 10.0 is out of range; must be at most 5 .*3000 m/s start speed bound"),
     ({"initial": {"low_start_fraction": 0.5, "low_start_altitude": [-100.0, 10.0]}},
-     r"low_start_altitude\[0\] must be in \[1.0, 20000.0\]"),
-    ({"initial": {"vx_range": [1e5, 1e5]}}, r"vx_range\[0\] must be in \[-3000.0, 3000.0\]"),
-    ({"failure": {"max_angular_rate": 50.0}}, r"max_angular_rate must be in \[0.01, 20\]"),
+     r"initial\.low_start_altitude\[0\] = -100.0 is out of range; must be in \[1.0, 20000.0\]"),
+    ({"initial": {"vx_range": [1e5, 1e5]}},
+     r"initial\.vx_range\[0\] = 100000.0 is out of range; must be in \[-3000.0, 3000.0\]"),
+    ({"initial": {"x_range": [10.0, -10.0]}},
+     r"initial\.x_range\[1\] = -10.0 is out of range; must be in \[10.0, 100000.0\] \(not below x_range\[0\]\)"),
+    ({"failure": {"max_angular_rate": 50.0}},
+     r"failure\.max_angular_rate = 50.0 is out of range; must be in \[0.01, 20.0\]"),
+    ({"initial": {"mass": 20_000.0}},
+     r"initial\.mass = 20000.0 is out of range; must be in \(27000.0, 10000000.0\] \(above vehicle\.dry_mass\)"),
 ])
 def test_configs_outside_the_physical_bounds_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -137,10 +137,15 @@ def test_out_of_envelope_states_do_not_raise(env):
 
 
 def test_bad_settings_name_the_field():
-    with pytest.raises(ValueError, match="thrust_reserve"):
+    with pytest.raises(ValueError, match=r"controller\.thrust_reserve = 0.9 is out of range; must be in \[0.0, 0.5\]"):
         ControllerSettings(thrust_reserve=0.9)
-    with pytest.raises(ValueError, match="resolve_period_s"):
+    with pytest.raises(ValueError, match=r"controller\.resolve_period_s = 0.0 is out of range; must be in \(0.0, 60"):
         GfoldController(None, resolve_period_s=0.0)
+    with pytest.raises(ValueError, match=r"controller\.tf_extensions_s\[1\] = 0.0 is out of range; must be in \(0"):
+        ControllerSettings(tf_extensions_s=[1.0, 0.0])
+    with pytest.raises(ValueError, match=r"controller\.nodes = 2 is out of range; must be in \[4, 200\]"):
+        ControllerSettings(nodes=2)
+    assert ControllerSettings(tf_extensions_s=[1.0, 3.0]).tf_extensions_s == (1.0, 3.0)  # any length
     with pytest.raises(ValueError, match="unknown controller setting"):
         GfoldController(None, no_such_setting=1.0)
 

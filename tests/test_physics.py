@@ -304,11 +304,14 @@ def test_propellant_cannot_go_below_dry_mass():
 
 # --- input validation -------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, field", [
-    ({"thrust_min": 8e5}, "thrust_min"),
-    ({"dry_mass": -1.0}, "dry_mass"),
-    ({"initial_mass": float("nan")}, "initial_mass"),
-    ({"gimbal_max_deg": 60.0}, "gimbal_max_deg"),
-    ({"radius": 0.0}, "radius"),
+    ({"thrust_min": 8e5},
+     r"vehicle\.thrust_min = 800000.0 is out of range; must be in \[0.0, 750000.0\] \(at most thrust_max\)"),
+    ({"dry_mass": -1.0}, r"vehicle\.dry_mass = -1.0 is out of range; must be in \[0.0, 10000000.0\]"),
+    ({"dry_mass": 36_000.0}, r"vehicle\.dry_mass = 36000.0 is out of range; must be in \[0.0, 35000.0\]"),
+    ({"initial_mass": float("nan")}, r"vehicle\.initial_mass must be a number in \(0.0, 10000000.0\], got nan"),
+    ({"gimbal_max_deg": 60.0}, r"vehicle\.gimbal_max_deg = 60.0 is out of range; must be in \[0.0, 45.0\]"),
+    ({"radius": 0.0}, r"vehicle\.radius = 0.0 is out of range; must be in \(0.0, 100.0\]"),
+    ({"nozzle_arm": 50.0}, r"vehicle\.nozzle_arm = 50.0 is out of range; must be in \[0.0, 40.0\]"),
 ])
 def test_invalid_vehicle_parameters_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
@@ -318,7 +321,7 @@ def test_invalid_vehicle_parameters_name_the_field(kwargs, field):
 def test_invalid_force_model_and_aero_name_the_field():
     with pytest.raises(ValueError, match="gravity"):
         ForceModel(gravity="flat")
-    with pytest.raises(ValueError, match="axial_coefficient_0"):
+    with pytest.raises(ValueError, match=r"aero\.axial_coefficient_0 = -0.8 is out of range; must be in \[0.0, 5.0\]"):
         AeroParams(axial_coefficient_0=-0.8)
     with pytest.raises(ValueError, match="latitude"):
         LaunchSite(latitude_deg=95.0)

@@ -3,9 +3,10 @@
 ``setting(default, reason, lo=, hi=, choices=)`` declares a field; :func:`apply_values` sets
 fields from a TOML table, :func:`validate` checks a whole dataclass (frozen ones too), and
 every error names the field (``section.name``) and what is allowed. :func:`field_docs` renders
-the rows of the tables in ``docs/agents.md``. The config dataclasses of the agents, the
-training run and the reward use this one style; a dataclass names its TOML table in a
-``section`` class attribute.
+the rows of the tables in ``docs/agents.md``. Every config dataclass uses this one style (the
+agents, the training run, the task, its disturbances, the physics and the guidance controller);
+a dataclass names its TOML table (or env keyword argument) in a ``section`` class attribute. A
+check that relates two fields raises through :func:`require`, in the same form.
 
 Settings of earlier versions are read through one mechanism, :class:`Retired`: a dataclass
 lists them in a ``retired`` class attribute, and :func:`drop_retired` (called by
@@ -25,14 +26,20 @@ from typing import Any
 
 
 def setting(default: Any, reason: str, *, lo: float | None = None, hi: float | None = None,
-       choices: tuple | None = None, paper: bool = False) -> Any:
-    """A field with its validation range and the reason for its default."""
-    meta = {"reason": reason, "lo": lo, "hi": hi, "choices": choices, "paper": paper}
+            choices: tuple | None = None, paper: bool = False, lo_open: bool = False) -> Any:
+    """A field with its validation range and the reason for its default (``lo_open``: the
+    value must exceed ``lo``)."""
+    meta = {"reason": reason, "lo": lo, "hi": hi, "choices": choices, "paper": paper, "lo_open": lo_open}
     if isinstance(default, (list, tuple)):
         return field(default_factory=lambda: tuple(default), metadata=meta)
     if isinstance(default, dict):
         return field(default_factory=lambda: dict(default), metadata=meta)
     return field(default=default, metadata=meta)
+
+
+def bounds(lo: float | None, hi: float | None, lo_open: bool = False) -> str:
+    """``"in [lo, hi]"``, or ``"in (lo, hi]"`` where the lower bound is open."""
+    return f"in {'(' if lo_open else '['}{lo}, {hi}]"
 
 
 def allowed(f: dataclasses.Field) -> str:
@@ -41,18 +48,38 @@ def allowed(f: dataclasses.Field) -> str:
         return "one of " + ", ".join(repr(c) for c in m["choices"])
     lo, hi = m.get("lo"), m.get("hi")
     if lo is not None or hi is not None:
-        return f"in [{lo}, {hi}]"
+        return bounds(lo, hi, m.get("lo_open", False))
     return f"a {f.type}"
+
+
+def require(name: str, value: Any, lo: float | None, hi: float | None, *, lo_open: bool = False,
+            why: str = "") -> None:
+    """Raise ``ValueError("name = value is out of range; must be in [lo, hi]")`` (``why``
+    appended) unless ``value`` is a number within the bounds (above ``lo`` with ``lo_open``):
+    the form of every range error, also of the checks that relate two fields."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or math.isnan(value):
+        raise ValueError(f"{name} must be a number {bounds(lo, hi, lo_open)}{why}, got {value!r}")
+    if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
+        raise ValueError(f"{name} = {value!r} is out of range; must be {bounds(lo, hi, lo_open)}{why}")
+
+
+def _is_choice(value: Any, choices: tuple) -> bool:
+    """``value`` is one of ``choices`` and of its kind (a name a str, a level an integer, not a bool)."""
+    kind = str if isinstance(choices[0], str) else numbers.Integral
+    return isinstance(value, kind) and not isinstance(value, bool) and value in choices
 
 
 def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
     """Type-check and range-check one value; returns it normalised (e.g. list -> tuple).
 
-    A tuple of floats (a vector) keeps its default's length, each entry range-checked; a
-    tuple of integers (layer widths) may have any length; a dict is only checked to be one
-    (its owner checks the entries)."""
+    A tuple of floats (a vector) keeps its default's length unless its type is
+    ``tuple[float, ...]``, each entry range-checked (``section.name[i]``); a tuple with
+    ``choices`` (names, levels) may have any length, each entry one of them; a tuple of
+    integers (layer widths) may have any length; a tuple whose default is not empty must not
+    be; a dict is only checked to be one (its owner checks the entries)."""
     name = f"{section}.{f.name}"
     m = f.metadata
+    lo, hi, lo_open = m.get("lo"), m.get("hi"), m.get("lo_open", False)
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -63,18 +90,28 @@ def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
             raise ValueError(f"{name} must be a table, got {value!r}")
         return value
     if isinstance(default, tuple) and default and isinstance(default[0], float):
-        lo, hi = m.get("lo"), m.get("hi")
-        ok = not isinstance(value, str) and hasattr(value, "__len__") and len(value) == len(default)
-        ok = ok and all(isinstance(v, numbers.Real) and not isinstance(v, bool) and not math.isnan(v)
-                        and (lo is None or v >= lo) and (hi is None or v <= hi) for v in value)
+        size = None if "..." in str(f.type) else len(default)
+        ok = not isinstance(value, str) and hasattr(value, "__len__") and len(value) == (size or len(value))
+        ok = ok and all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value)
         if not ok:
-            raise ValueError(f"{name} must be a list of {len(default)} numbers, each {allowed(f)}, "
-                             f"got {value!r}")
+            count = f"{size} " if size else ""
+            raise ValueError(f"{name} must be a list of {count}numbers, each {allowed(f)}, got {value!r}")
+        for i, v in enumerate(value):
+            require(f"{name}[{i}]", float(v), lo, hi, lo_open=lo_open)
         return tuple(float(v) for v in value)
+    if isinstance(default, tuple) and m.get("choices"):
+        entries = None if isinstance(value, (str, dict)) or not hasattr(value, "__iter__") else tuple(value)
+        if entries is None or (default and not entries):
+            raise ValueError(f"{name} must be a {'non-empty ' if default else ''}list, each entry "
+                             f"{allowed(f)}, got {value!r}")
+        value = entries
+        for i, v in enumerate(value):
+            if not _is_choice(v, m["choices"]):
+                raise ValueError(f"{name}[{i}] = {v!r} is not allowed; must be {allowed(f)}")
+        return tuple(str(v) if isinstance(v, str) else int(v) for v in value)
     if isinstance(default, tuple):
         if not isinstance(value, (list, tuple)) or (not value and default):
             raise ValueError(f"{name} must be a non-empty list of integers {allowed(f)}")
-        lo, hi = m.get("lo"), m.get("hi")
         for v in value:
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise ValueError(f"{name} = {value!r}: every entry must be an integer "
@@ -98,9 +135,8 @@ def check_value(section: str, f: dataclasses.Field, value: Any) -> Any:
             raise ValueError(f"{name} must be a string, got {value!r}")
     if m.get("choices") and value not in m["choices"]:
         raise ValueError(f"{name} = {value!r} is not allowed; must be {allowed(f)}")
-    lo, hi = m.get("lo"), m.get("hi")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ValueError(f"{name} = {value!r} is out of range; must be {allowed(f)}")
+    if lo is not None or hi is not None:
+        require(name, value, lo, hi, lo_open=lo_open)
     return value
 
 
@@ -108,10 +144,12 @@ def validate(cfg: Any, section: str | None = None) -> None:
     """Raise ValueError naming the first field of the dataclass ``cfg`` whose value is of the
     wrong type or range (``section``: the TOML table it came from, default ``cfg.section``);
     valid values are stored normalised (a frozen dataclass too: call it from
-    ``__post_init__``)."""
+    ``__post_init__``). Fields not declared with :func:`setting` (sub-configs) are left to
+    their own classes."""
     section = section or type(cfg).section
     for f in dataclasses.fields(cfg):
-        object.__setattr__(cfg, f.name, check_value(section, f, getattr(cfg, f.name)))
+        if "reason" in f.metadata:
+            object.__setattr__(cfg, f.name, check_value(section, f, getattr(cfg, f.name)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,5 +230,5 @@ def field_docs(cls: type) -> list[tuple[str, Any, str, str]]:
     return rows
 
 
-__all__ = ["Retired", "allowed", "apply_values", "check_value", "drop_retired", "field_docs", "setting",
-           "validate"]
+__all__ = ["Retired", "allowed", "apply_values", "bounds", "check_value", "drop_retired", "field_docs",
+           "require", "setting", "validate"]

@@ -14,11 +14,10 @@ from typing import ClassVar
 import numpy as np
 
 from rocketland.envs.disturbances import Disturbances
-from rocketland.fields import Retired, drop_retired, setting, validate
+from rocketland.fields import Retired, drop_retired, require, setting, validate
 from rocketland.physics import AeroParams, ForceModel, LaunchSite, VehicleParams
-from rocketland.physics.validation import require_fields, require_in_range
 
-_f = setting  # short: it declares the fields of SuccessCriteria, FailureLimits and RewardParams
+_f = setting  # short: it declares the fields of every dataclass here
 
 OBSERVATION_MODES = ("extended", "paper", "field")
 END_REASONS = (
@@ -60,7 +59,9 @@ MAX_TURN_PER_STEP = 2.0  # rad: RK4 integrates the attitude sanely while a body 
 LOW_START_DECELERATION = 9.0  # m/s^2, descent profile of InitialStateRanges' low starts
 
 
-_require = require_in_range
+def _bound(cls: type, name: str, key: str) -> float:
+    """``lo`` or ``hi`` of the field ``name`` of ``cls`` (for a check that relates two fields)."""
+    return cls.__dataclass_fields__[name].metadata[key]
 
 
 @dataclass(frozen=True)
@@ -95,64 +96,72 @@ class InitialStateRanges:
     that could draw a start outside them are refused here.
     """
 
-    x_range: tuple[float, float] = (-500.0, 500.0)
-    z_range: tuple[float, float] = (-500.0, 500.0)
-    altitude: float = 2500.0
-    vx_range: tuple[float, float] = (-5.0, 5.0)
-    vz_range: tuple[float, float] = (-5.0, 5.0)
-    vy: float = -230.0
-    pitch_range_deg: tuple[float, float] = (-95.0, -85.0)
-    yaw_range_deg: tuple[float, float] = (-5.0, 5.0)
-    roll_deg: float = 0.0
-    angular_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mass: float = 35_000.0
-    low_start_fraction: float = 0.0
-    low_start_altitude: tuple[float, float] = (30.0, 2500.0)
-    low_start_speed_factor: tuple[float, float] = (0.7, 1.2)
+    section: ClassVar[str] = "initial"
+    RANDOMISED: ClassVar[tuple[str, ...]] = ("x_range", "z_range", "vx_range", "vz_range", "pitch_range_deg",
+                                             "yaw_range_deg")
+    PAIRS: ClassVar[tuple[str, ...]] = (*RANDOMISED, "low_start_altitude", "low_start_speed_factor")
+
+    x_range: tuple[float, float] = _f((-500.0, 500.0), "m, horizontal offset from the pad (Table 2)",
+                                      lo=-START_MAX_HORIZONTAL, hi=START_MAX_HORIZONTAL, paper=True)
+    z_range: tuple[float, float] = _f((-500.0, 500.0), "m, horizontal offset from the pad (Table 2)",
+                                      lo=-START_MAX_HORIZONTAL, hi=START_MAX_HORIZONTAL, paper=True)
+    altitude: float = _f(2500.0, "m, start height y (Table 2)", lo=1.0, hi=20_000.0, paper=True)
+    vx_range: tuple[float, float] = _f((-5.0, 5.0), "m/s, horizontal drift (Table 2)", lo=-START_MAX_SPEED,
+                                       hi=START_MAX_SPEED, paper=True)
+    vz_range: tuple[float, float] = _f((-5.0, 5.0), "m/s, horizontal drift (Table 2)", lo=-START_MAX_SPEED,
+                                       hi=START_MAX_SPEED, paper=True)
+    vy: float = _f(-230.0, "m/s, vertical velocity, descending (Table 2)", lo=-1000.0, hi=1000.0, paper=True)
+    pitch_range_deg: tuple[float, float] = _f(
+        (-95.0, -85.0), "deg, phi; upright is -90 deg (Table 2, signs restored: SPEC section 5)",
+        lo=-START_MAX_ANGLE_DEG, hi=START_MAX_ANGLE_DEG, paper=True)
+    yaw_range_deg: tuple[float, float] = _f((-5.0, 5.0), "deg, psi (Table 2)", lo=-START_MAX_ANGLE_DEG,
+                                            hi=START_MAX_ANGLE_DEG, paper=True)
+    roll_deg: float = _f(0.0, "deg, gamma (Table 2)", lo=-180.0, hi=180.0, paper=True)
+    angular_velocity: tuple[float, float, float] = _f(
+        (0.0, 0.0, 0.0), "rad/s, body rates at start: the paper gives none, zero is the natural reading",
+        lo=-START_MAX_RATE, hi=START_MAX_RATE)
+    mass: float = _f(35_000.0, "kg, start mass (Table 1)", lo=1.0, hi=1e7, paper=True)
+    low_start_fraction: float = _f(
+        0.0, "share of episodes that start lower on the way down: a training curriculum, not the "
+        "paper's distribution (evaluation always uses Table 2)", lo=0.0, hi=1.0)
+    low_start_altitude: tuple[float, float] = _f((30.0, 2500.0), "m, (low, high) height of those starts",
+                                                 lo=1.0, hi=20_000.0)
+    low_start_speed_factor: tuple[float, float] = _f(
+        (0.7, 1.2), "(low, high) of their descent speed over sqrt(2 a y), a = 9 m/s^2", lo=0.0, hi=10.0)
 
     def __post_init__(self) -> None:
-        owner = "InitialStateRanges"
-        require_fields(self, {"low_start_fraction": (0.0, 1.0)})
-        bounds = {"x_range": START_MAX_HORIZONTAL, "z_range": START_MAX_HORIZONTAL,
-                  "vx_range": START_MAX_SPEED, "vz_range": START_MAX_SPEED,
-                  "pitch_range_deg": START_MAX_ANGLE_DEG, "yaw_range_deg": START_MAX_ANGLE_DEG}
-        for name, bound in bounds.items():
-            low, high = _pair(owner, name, getattr(self, name))
-            _require(owner, name + "[0]", low, -bound, bound)
-            _require(owner, name + "[1]", high, low, bound)
-        low, high = _pair(owner, "low_start_altitude", self.low_start_altitude)
-        _require(owner, "low_start_altitude[0]", low, 1.0, 20_000.0)
-        _require(owner, "low_start_altitude[1]", high, low, 20_000.0)
-        low, high = _pair(owner, "low_start_speed_factor", self.low_start_speed_factor)
-        _require(owner, "low_start_speed_factor[0]", low, 0.0, 10.0)
-        _require(owner, "low_start_speed_factor[1]", high, low, 10.0)
-        fastest = high * math.sqrt(2.0 * LOW_START_DECELERATION * self.low_start_altitude[1])
-        widest = max(abs(v) for v in (*self.x_range, *self.z_range)) * self.low_start_altitude[1] / self.altitude
-        if self.low_start_fraction > 0.0 and widest > START_MAX_HORIZONTAL:
+        validate(self)
+        for name in self.PAIRS:  # (low, high): high not below low
+            low, high = getattr(self, name)
+            require(f"initial.{name}[1]", high, low, _bound(InitialStateRanges, name, "hi"),
+                    why=f" (not below {name}[0])")
+        if self.low_start_fraction > 0.0:
+            self._check_low_starts()
+
+    def _check_low_starts(self) -> None:
+        """A low start stays inside the start bounds: its x/z offsets scaled by height /
+        altitude, its descent speed factor x sqrt(2 a height)."""
+        top = self.low_start_altitude[1]
+        offset = max(abs(v) for v in (*self.x_range, *self.z_range))
+        if offset * top / self.altitude > START_MAX_HORIZONTAL:
             raise ValueError(
-                f"{owner}.low_start_altitude[1] = {self.low_start_altitude[1]!r} m over altitude = "
-                f"{self.altitude!r} m scales the x/z offsets to {widest:.3g} m; the start bound is "
-                f"{START_MAX_HORIZONTAL:g} m")
-        if self.low_start_fraction > 0.0 and fastest > START_MAX_SPEED:
+                f"initial.low_start_altitude[1] = {top!r} is out of range; must be at most "
+                f"{START_MAX_HORIZONTAL * self.altitude / offset:.6g} m with altitude = {self.altitude!r} m: "
+                f"a low start scales the x/z offsets (up to {offset:g} m) by height / altitude, to within "
+                f"the {START_MAX_HORIZONTAL:g} m start bound")
+        factor, root = self.low_start_speed_factor[1], math.sqrt(2.0 * LOW_START_DECELERATION * top)
+        if factor * root > START_MAX_SPEED:
             raise ValueError(
-                f"{owner}.low_start_speed_factor[1] = {high!r} at low_start_altitude[1] = "
-                f"{self.low_start_altitude[1]!r} m starts at {fastest:.0f} m/s; the start speed "
-                f"bound is {START_MAX_SPEED:.0f} m/s (factor x sqrt(2 x 9 m/s^2 x height))")
-        require_fields(self, {"altitude": (1.0, 20_000.0), "vy": (-1000.0, 1000.0),
-                              "roll_deg": (-180.0, 180.0), "mass": (1.0, 1e7)})
-        rates = self.angular_velocity
-        if isinstance(rates, str) or not hasattr(rates, "__len__") or len(rates) != 3:
-            raise ValueError(f"{owner}.angular_velocity must have 3 entries (rad/s), got {rates!r}")
-        for i, w in enumerate(rates):
-            _require(owner, f"angular_velocity[{i}]", w, -START_MAX_RATE, START_MAX_RATE)
+                f"initial.low_start_speed_factor[1] = {factor!r} is out of range; must be at most "
+                f"{START_MAX_SPEED / root:.6g} at low_start_altitude[1] = {top!r} m: a low start descends "
+                f"at factor x sqrt(2 x 9 m/s^2 x height), within the {START_MAX_SPEED:.0f} m/s start "
+                f"speed bound")
 
     def lows_highs(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the six randomised quantities, in sampling order: x, z, vx, vz, phi, psi."""
         ranges = (self.x_range, self.z_range, self.vx_range, self.vz_range,
                   self.pitch_range_deg, self.yaw_range_deg)
         return np.array([r[0] for r in ranges]), np.array([r[1] for r in ranges])
-
-    RANDOMISED = ("x_range", "z_range", "vx_range", "vz_range", "pitch_range_deg", "yaw_range_deg")
 
     def widened(self, scale: float) -> InitialStateRanges:
         """These ranges with the six randomised ones widened about their centres by ``scale``
@@ -165,13 +174,6 @@ class InitialStateRanges:
             centre, half = 0.5 * (low + high), 0.5 * (high - low)
             changes[name] = (centre - scale * half, centre + scale * half)
         return dataclasses.replace(self, **changes)
-
-
-def _pair(owner: str, name: str, value) -> tuple:
-    """``value`` as a (low, high) pair, or a ValueError naming the field."""
-    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 2:
-        raise ValueError(f"{owner}.{name} must be a (low, high) pair, got {value!r}")
-    return tuple(value)
 
 
 @dataclass(frozen=True)
@@ -229,9 +231,8 @@ class FailureLimits:
 
     def __post_init__(self) -> None:
         validate(self)
-        if not (self.max_flight_time == math.inf or 0.0 < self.max_flight_time <= 1e6):
-            raise ValueError(f"failure.max_flight_time must be in (0, 1e6] s or inf, "
-                             f"got {self.max_flight_time!r}")
+        if self.max_flight_time != math.inf:
+            require("failure.max_flight_time", self.max_flight_time, 0.0, 1e6, lo_open=True, why=" s or inf")
 
 
 @dataclass(frozen=True)
@@ -344,7 +345,7 @@ class RewardParams:
             if reason not in FAILURE_REASONS:
                 raise ValueError(f"reward.fail_by_reason: unknown end reason {reason!r}; "
                                  f"allowed: {', '.join(FAILURE_REASONS)}")
-            _require("reward", f"fail_by_reason[{reason}]", price, 0.0, 1e6)
+            require(f"reward.fail_by_reason[{reason}]", price, 0.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -371,10 +372,17 @@ class LandingConfig:
             (:mod:`rocketland.envs.disturbances`, ``docs/robustness.md``).
     """
 
-    observation: str = "extended"
-    dt: float = 0.1
-    substeps: int = 1
-    max_episode_steps: int = 400
+    section: ClassVar[str] = "env_kwargs"
+
+    observation: str = _f("extended", "the magnitudes a controller needs; 'paper' = the paper's "
+                          "unit-vector state, 'field' = extended plus the tracking field's errors",
+                          choices=OBSERVATION_MODES)
+    dt: float = _f(0.1, "s, control period; the paper gives none: 10 Hz resolves the ~1 s attitude "
+                   "dynamics and lets a touchdown speed be trimmed to ~1 m/s", lo=1e-3, hi=1.0)
+    substeps: int = _f(1, "RK4 steps per control period: 1 is accurate to ~1e-6 m here (tests)", lo=1,
+                       hi=100)
+    max_episode_steps: int = _f(400, "time limit: 40 s at 0.1 s, twice the 19.4-20.3 s minimum landing "
+                                "time (SPEC 11)", lo=1, hi=1_000_000)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     forces: ForceModel = field(default_factory=ForceModel)
     aero: AeroParams = field(default_factory=AeroParams)
@@ -386,6 +394,7 @@ class LandingConfig:
     disturbances: Disturbances = field(default_factory=Disturbances)
 
     def __post_init__(self) -> None:
+        validate(self)
         if not isinstance(self.disturbances, Disturbances):
             raise ValueError("disturbances must be a Disturbances or a dict of its fields")
         scales = {self.disturbances.initial_box_scale}
@@ -399,28 +408,16 @@ class LandingConfig:
             except ValueError as exc:
                 raise ValueError(f"disturbances.initial_box_scale = {scale!r} widens the start box "
                                  f"beyond its bounds: {exc}") from exc
-        if self.observation not in OBSERVATION_MODES:
-            raise ValueError(
-                f"observation must be one of {OBSERVATION_MODES}, got {self.observation!r}")
-        _require("LandingConfig", "dt", self.dt, 1e-3, 1.0)
-        if not isinstance(self.substeps, int | np.integer) or not 1 <= self.substeps <= 100:
-            raise ValueError(f"substeps must be an integer in [1, 100], got {self.substeps!r}")
-        if (not isinstance(self.max_episode_steps, int | np.integer)
-                or not 1 <= self.max_episode_steps <= 1_000_000):
-            raise ValueError(
-                f"max_episode_steps must be an integer in [1, 1000000], got {self.max_episode_steps!r}")
-        if self.initial.mass <= self.vehicle.dry_mass:
-            raise ValueError(
-                f"initial.mass ({self.initial.mass} kg) must exceed vehicle.dry_mass "
-                f"({self.vehicle.dry_mass} kg)")
+        require("initial.mass", self.initial.mass, self.vehicle.dry_mass, _bound(InitialStateRanges, "mass", "hi"),
+                lo_open=True, why=" (above vehicle.dry_mass)")
+        per_step = (f" rad/s with dt = {self.dt} s and substeps = {self.substeps} (at most "
+                    f"{MAX_TURN_PER_STEP} rad per integration step)")
         rate = self.max_start_rate
         for i, w in enumerate(self.initial.angular_velocity):
-            _require("LandingConfig", f"initial.angular_velocity[{i}]", w, -rate, rate)
-        if self.failure.max_angular_rate > MAX_TURN_PER_STEP / self.integration_step:
-            raise ValueError(
-                f"failure.max_angular_rate must be in [0.01, {MAX_TURN_PER_STEP / self.integration_step:g}] "
-                f"rad/s with dt = {self.dt} s and substeps = {self.substeps} (at most "
-                f"{MAX_TURN_PER_STEP} rad per integration step), got {self.failure.max_angular_rate!r}")
+            require(f"initial.angular_velocity[{i}]", w, -rate, rate, why=per_step)
+        require("failure.max_angular_rate", self.failure.max_angular_rate,
+                _bound(FailureLimits, "max_angular_rate", "lo"), MAX_TURN_PER_STEP / self.integration_step,
+                why=per_step)
 
     @property
     def integration_step(self) -> float:

@@ -19,10 +19,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from rocketland.fields import setting, validate
 from rocketland.physics import kernels
 from rocketland.physics.disturbances import (
     KNOT,
@@ -33,7 +34,6 @@ from rocketland.physics.disturbances import (
     normal_noise,
     stationary_dryden_states,
 )
-from rocketland.physics.validation import require_fields
 
 
 @dataclass(frozen=True)
@@ -51,14 +51,15 @@ class WindModel:
             wind, v across it, w vertical, flown through at the rocket's airspeed.
     """
 
-    mean_speed_20ft: float = 0.0
-    turbulence: str = "none"
+    section: ClassVar[str] = "disturbances.wind"
+
+    mean_speed_20ft: float = setting(0.0, "m/s, steady wind at 20 ft (MIL-F-8785C log profile); 0 = off",
+                                     lo=0.0, hi=50.0)
+    turbulence: str = setting("none", "MIL-F-8785C Dryden gusts of this severity; 'none' = off",
+                              choices=TURBULENCE_LEVELS)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"mean_speed_20ft": (0.0, 50.0)})
-        if self.turbulence not in TURBULENCE_LEVELS:
-            raise ValueError(f"WindModel.turbulence must be one of {TURBULENCE_LEVELS}, "
-                             f"got {self.turbulence!r}")
+        validate(self)
 
     @property
     def on(self) -> bool:
@@ -80,13 +81,17 @@ class EngineErrors:
             beyond their limit, and torques the rocket at zero command). 0: none.
     """
 
-    thrust_bias: float = 0.0
-    thrust_noise: float = 0.0
-    misalignment_deg: float = 0.0
+    section: ClassVar[str] = "disturbances.engine"
+
+    thrust_bias: float = setting(0.0, "b, fraction of the commanded thrust, its sign drawn per episode; "
+                                 "0 = off", lo=0.0, hi=0.5)
+    thrust_noise: float = setting(0.0, "s, std of the per-step relative thrust noise; 0 = off", lo=0.0,
+                                  hi=0.2)
+    misalignment_deg: float = setting(0.0, "deg, fixed offset of the thrust axis, its direction drawn per "
+                                      "episode; 0 = off", lo=0.0, hi=5.0)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"thrust_bias": (0.0, 0.5), "thrust_noise": (0.0, 0.2),
-                              "misalignment_deg": (0.0, 5.0)})
+        validate(self)
 
     @property
     def on(self) -> bool:
@@ -107,12 +112,16 @@ class VehicleErrors:
         inertia: fraction of the cylinder's inertia the true rocket has more or less. 0: none.
     """
 
-    dry_mass: float = 0.0
-    isp: float = 0.0
-    inertia: float = 0.0
+    section: ClassVar[str] = "disturbances.vehicle"
+
+    dry_mass: float = setting(0.0, "fraction of the dry mass the true rocket is off, its sign drawn per "
+                              "episode; 0 = off", lo=0.0, hi=0.5)
+    isp: float = setting(0.0, "fraction of the specific impulse the engine is off; 0 = off", lo=0.0, hi=0.5)
+    inertia: float = setting(0.0, "fraction of the cylinder's inertia the true rocket is off; 0 = off",
+                             lo=0.0, hi=0.9)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"dry_mass": (0.0, 0.5), "isp": (0.0, 0.5), "inertia": (0.0, 0.9)})
+        validate(self)
 
     @property
     def on(self) -> bool:
@@ -135,19 +144,23 @@ class NavigationErrors:
         rate_noise: rad/s, on each body rate.
     """
 
-    position_noise: float = 0.0
-    position_bias: float = 0.0
-    velocity_noise: float = 0.0
-    velocity_bias: float = 0.0
-    attitude_noise_deg: float = 0.0
-    attitude_bias_deg: float = 0.0
-    rate_noise: float = 0.0
+    section: ClassVar[str] = "disturbances.navigation"
+
+    position_noise: float = setting(0.0, "m, white noise on each axis each step; 0 = off", lo=0.0, hi=1000.0)
+    position_bias: float = setting(0.0, "m, fixed over the episode, its direction drawn; 0 = off", lo=0.0,
+                                   hi=1000.0)
+    velocity_noise: float = setting(0.0, "m/s, white noise on each axis each step; 0 = off", lo=0.0,
+                                    hi=100.0)
+    velocity_bias: float = setting(0.0, "m/s, fixed over the episode, its direction drawn; 0 = off", lo=0.0,
+                                   hi=100.0)
+    attitude_noise_deg: float = setting(0.0, "deg, white noise rotation about the body axes; 0 = off",
+                                        lo=0.0, hi=30.0)
+    attitude_bias_deg: float = setting(0.0, "deg, fixed rotation about the body axes; 0 = off", lo=0.0,
+                                       hi=30.0)
+    rate_noise: float = setting(0.0, "rad/s, white noise on each body rate; 0 = off", lo=0.0, hi=1.0)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"position_noise": (0.0, 1000.0), "position_bias": (0.0, 1000.0),
-                              "velocity_noise": (0.0, 100.0), "velocity_bias": (0.0, 100.0),
-                              "attitude_noise_deg": (0.0, 30.0), "attitude_bias_deg": (0.0, 30.0),
-                              "rate_noise": (0.0, 1.0)})
+        validate(self)
 
     @property
     def on(self) -> bool:
@@ -166,112 +179,21 @@ class ActuatorModel:
         gimbal_rate_deg: deg/s, the fastest gimbal motion (each axis). 0: unlimited.
     """
 
-    throttle_time_constant: float = 0.0
-    gimbal_time_constant: float = 0.0
-    throttle_rate: float = 0.0
-    gimbal_rate_deg: float = 0.0
+    section: ClassVar[str] = "disturbances.actuator"
+
+    throttle_time_constant: float = setting(0.0, "s, first-order lag of the throttle; 0 = none", lo=0.0,
+                                            hi=10.0)
+    gimbal_time_constant: float = setting(0.0, "s, first-order lag of the gimbal; 0 = none", lo=0.0, hi=10.0)
+    throttle_rate: float = setting(0.0, "N/s, the fastest thrust change; 0 = unlimited", lo=0.0, hi=1e8)
+    gimbal_rate_deg: float = setting(0.0, "deg/s, the fastest gimbal motion (each axis); 0 = unlimited",
+                                     lo=0.0, hi=1000.0)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"throttle_time_constant": (0.0, 10.0), "gimbal_time_constant": (0.0, 10.0),
-                              "throttle_rate": (0.0, 1e8), "gimbal_rate_deg": (0.0, 1000.0)})
+        validate(self)
 
     @property
     def on(self) -> bool:
         return any(getattr(self, f.name) > 0.0 for f in dataclasses.fields(self))
-
-
-@dataclass(frozen=True)
-class Randomization:
-    """Domain randomisation for training: each episode flies one named scenario at one level,
-    drawn uniformly (or, with ``nominal_fraction``, no disturbance at all).
-
-    Attributes:
-        scenarios: names from :data:`SCENARIOS`; empty: off.
-        levels: severity levels to draw from (1-3).
-        nominal_fraction: share of episodes flown without any disturbance.
-    """
-
-    scenarios: tuple[str, ...] = ()
-    levels: tuple[int, ...] = (1, 2, 3)
-    nominal_fraction: float = 0.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "scenarios", _tuple("Randomization.scenarios", self.scenarios))
-        object.__setattr__(self, "levels", _tuple("Randomization.levels", self.levels))
-        for name in self.scenarios:
-            if name not in SCENARIOS:
-                raise ValueError(f"Randomization.scenarios: unknown scenario {name!r}; "
-                                 f"allowed: {', '.join(SCENARIOS)}")
-        if not self.levels or any(not isinstance(k, int | np.integer) or isinstance(k, bool)
-                                  or k not in LEVELS for k in self.levels):
-            raise ValueError(f"Randomization.levels must be a non-empty list of levels in "
-                             f"{list(LEVELS)}, got {list(self.levels)!r}")
-        require_fields(self, {"nominal_fraction": (0.0, 1.0)})
-
-    @property
-    def on(self) -> bool:
-        return bool(self.scenarios)
-
-
-def _tuple(name: str, value: Any) -> tuple:
-    if isinstance(value, str) or not hasattr(value, "__iter__"):
-        raise ValueError(f"{name} must be a list, got {value!r}")
-    return tuple(value)
-
-
-_MODELS = {"wind": WindModel, "engine": EngineErrors, "vehicle": VehicleErrors,
-           "navigation": NavigationErrors, "actuator": ActuatorModel, "randomize": Randomization}
-
-
-@dataclass(frozen=True)
-class Disturbances:
-    """Every disturbance and uncertainty model of the task (all off by default), the start
-    box (f), and domain randomisation over the named scenarios.
-
-    Attributes:
-        wind, engine, vehicle, navigation, actuator: (a)-(e), see their classes.
-        initial_box_scale: (f) the six randomised quantities of the Table-2 start box
-            (x, z, vx, vz, pitch, yaw) are drawn from their ranges widened about the
-            centre by this factor (1: Table 2).
-        randomize: draw one scenario and level per episode (training); the models above must
-            then stay off.
-    """
-
-    wind: WindModel = field(default_factory=WindModel)
-    engine: EngineErrors = field(default_factory=EngineErrors)
-    vehicle: VehicleErrors = field(default_factory=VehicleErrors)
-    navigation: NavigationErrors = field(default_factory=NavigationErrors)
-    actuator: ActuatorModel = field(default_factory=ActuatorModel)
-    initial_box_scale: float = 1.0
-    randomize: Randomization = field(default_factory=Randomization)
-
-    def __post_init__(self) -> None:
-        for name, cls in _MODELS.items():
-            value = getattr(self, name)
-            if isinstance(value, dict):
-                valid = {f.name for f in dataclasses.fields(cls)}
-                unknown = set(value) - valid
-                if unknown:
-                    raise ValueError(f"unknown disturbances.{name} field(s) {sorted(unknown)}; "
-                                     f"allowed: {', '.join(sorted(valid))}")
-                value = cls(**value)
-                object.__setattr__(self, name, value)
-            if not isinstance(value, cls):
-                raise ValueError(f"disturbances.{name} must be a {cls.__name__} or a dict of its fields")
-        require_fields(self, {"initial_box_scale": (1.0, 10.0)})
-        if self.randomize.on and self.models_on:
-            raise ValueError("disturbances.randomize draws the models per episode; leave "
-                             f"disturbances.{', '.join(self.models_on)} at their defaults")
-
-    @property
-    def models_on(self) -> tuple[str, ...]:
-        """Names of the models set here (not counting randomisation)."""
-        on = tuple(n for n in ("wind", "engine", "vehicle", "navigation", "actuator") if getattr(self, n).on)
-        return (*on, "initial") if self.initial_box_scale != 1.0 else on
-
-    @property
-    def on(self) -> bool:
-        return bool(self.models_on) or self.randomize.on
 
 
 # -- the named scenarios --------------------------------------------------------------------------
@@ -330,6 +252,90 @@ SCENARIOS: dict[str, dict[int, tuple[dict[str, Any], str]]] = {
         3: ({"initial_box_scale": 2.0}, "ours: 2x (x, z to +-1000 m, vx, vz to +-10 m/s, 10 deg)"),
     },
 }
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Domain randomisation for training: each episode flies one named scenario at one level,
+    drawn uniformly (or, with ``nominal_fraction``, no disturbance at all).
+
+    Attributes:
+        scenarios: names from :data:`SCENARIOS`; empty: off.
+        levels: severity levels to draw from (1-3).
+        nominal_fraction: share of episodes flown without any disturbance.
+    """
+
+    section: ClassVar[str] = "disturbances.randomize"
+
+    scenarios: tuple[str, ...] = setting((), "names of the scenarios drawn from; empty = off",
+                                         choices=tuple(SCENARIOS))
+    levels: tuple[int, ...] = setting(LEVELS, "severity levels drawn from: all three", choices=LEVELS)
+    nominal_fraction: float = setting(0.0, "share of episodes flown without any disturbance", lo=0.0, hi=1.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def on(self) -> bool:
+        return bool(self.scenarios)
+
+
+_MODELS = {"wind": WindModel, "engine": EngineErrors, "vehicle": VehicleErrors,
+           "navigation": NavigationErrors, "actuator": ActuatorModel, "randomize": Randomization}
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """Every disturbance and uncertainty model of the task (all off by default), the start
+    box (f), and domain randomisation over the named scenarios.
+
+    Attributes:
+        wind, engine, vehicle, navigation, actuator: (a)-(e), see their classes.
+        initial_box_scale: (f) the six randomised quantities of the Table-2 start box
+            (x, z, vx, vz, pitch, yaw) are drawn from their ranges widened about the
+            centre by this factor (1: Table 2).
+        randomize: draw one scenario and level per episode (training); the models above must
+            then stay off.
+    """
+
+    section: ClassVar[str] = "disturbances"
+
+    wind: WindModel = field(default_factory=WindModel)
+    engine: EngineErrors = field(default_factory=EngineErrors)
+    vehicle: VehicleErrors = field(default_factory=VehicleErrors)
+    navigation: NavigationErrors = field(default_factory=NavigationErrors)
+    actuator: ActuatorModel = field(default_factory=ActuatorModel)
+    initial_box_scale: float = setting(1.0, "(f) the start box widened about its centre by this factor; "
+                                       "1 = Table 2", lo=1.0, hi=10.0)
+    randomize: Randomization = field(default_factory=Randomization)
+
+    def __post_init__(self) -> None:
+        for name, cls in _MODELS.items():
+            value = getattr(self, name)
+            if isinstance(value, dict):
+                valid = {f.name for f in dataclasses.fields(cls)}
+                unknown = set(value) - valid
+                if unknown:
+                    raise ValueError(f"unknown disturbances.{name} field(s) {sorted(unknown)}; "
+                                     f"allowed: {', '.join(sorted(valid))}")
+                value = cls(**value)
+                object.__setattr__(self, name, value)
+            if not isinstance(value, cls):
+                raise ValueError(f"disturbances.{name} must be a {cls.__name__} or a dict of its fields")
+        validate(self)
+        if self.randomize.on and self.models_on:
+            raise ValueError("disturbances.randomize draws the models per episode; leave "
+                             f"disturbances.{', '.join(self.models_on)} at their defaults")
+
+    @property
+    def models_on(self) -> tuple[str, ...]:
+        """Names of the models set here (not counting randomisation)."""
+        on = tuple(n for n in ("wind", "engine", "vehicle", "navigation", "actuator") if getattr(self, n).on)
+        return (*on, "initial") if self.initial_box_scale != 1.0 else on
+
+    @property
+    def on(self) -> bool:
+        return bool(self.models_on) or self.randomize.on
 
 
 def parse_scenario(text: str) -> tuple[str, int]:

@@ -35,120 +35,95 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from rocketland.guidance.config import STANDARD_GRAVITY, GuidanceConfig, _check_range
+from rocketland.fields import setting, validate
+from rocketland.guidance.config import STANDARD_GRAVITY, GuidanceConfig
 from rocketland.guidance.fuel_optimal import (
     Solution,
     get_program,
     solve_fuel_optimal,
 )
-from rocketland.physics.validation import require_fields
 
 EX = np.array([1.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Tuning of :class:`GfoldController` (reasons in ``docs/guidance.md``)."""
+    """Tuning of :class:`GfoldController` (reasons in ``docs/guidance.md``); given as the
+    controller's keyword arguments (``GuidanceController.settings`` in the evaluation)."""
 
-    nodes: int = 20
-    """Intervals of the re-solved program (0.05-1 s each over a 20 s landing)."""
-    resolve_period_s: float = 1.0
-    """Time between re-solves."""
-    tf_margin_s: float = 0.5
-    """Landing epoch set this much later than the free-final-time optimum at reset."""
-    tf_extensions_s: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
-    """Time-to-go increments tried, in order, when the previous edge is no longer feasible."""
-    edge_search_step_s: float = 1.0
-    """Step of the downward walk from the previous edge to an infeasible time-to-go."""
-    edge_tolerance_s: float = 0.05
-    """Bisection tolerance on the feasibility edge at each re-solve."""
-    thrust_reserve: float = 0.05
-    """Planner's Tmax = (1 - reserve) Tmax: authority kept for feedback and thrust errors."""
-    thrust_reserve_low: float = 0.02
-    """Planner's Tmin = (1 + reserve_low) Tmin, so feedback can also ask for less thrust."""
-    max_tilt_deg: float = 20.0
-    """Thrust tilt limit of the plan (SPEC section 11)."""
-    command_tilt_deg: float = 25.0
-    """Tilt limit of the commanded thrust (plan + feedback)."""
-    glide_slope_deg: float = 5.0
-    touchdown_speed: float = 1.0
-    """Vertical speed aimed for at y = 0 (m/s); C1 allows < 2. Landing at exactly 0 would
-    never cross y = 0."""
-    position_gain: float = 0.3
-    """Tracking feedback on the plan's position (1/s^2)."""
-    velocity_gain: float = 1.0
-    """Tracking feedback on the plan's velocity (1/s)."""
-    terminal_time_s: float = 2.0
-    """The terminal law takes over when the plan has less than this left (s) ..."""
-    terminal_altitude_m: float = 30.0
-    """... or below this height (m): the last re-solves have dt -> 0 and no slack."""
-    terminal_rescue_altitude_m: float = 60.0
-    """Below this height, a vehicle descending slower than the terminal profile (a plan
-    hovering to fix its lateral position, where re-plans with large tilts ring against the
-    attitude lag) is handed to the terminal law too."""
-    terminal_tilt_deg: float = 10.0
-    lateral_speed_per_height: float = 0.2
-    """Plan constraint |v_h| <= k y + floor (1/s; 0 disables): 21 m/s at 100 m."""
-    lateral_speed_floor: float = 1.0
-    """m/s, the floor of that cap (the plan ends at zero horizontal speed anyway)."""
-    plan_terminal_tilt_deg: float = 2.0
-    """Plan tilt limit over the terminal phase: the plan must finish its lateral work before
-    the terminal law takes over (which may tilt terminal_tilt_deg to clean up)."""
-    plan_close_time_s: float = 2.4
-    """The plan's tilt is held at plan_terminal_tilt_deg over its last plan_close_time_s."""
-    tilt_ramp_deg_per_s: float = 5.0
-    """Plan tilt limit: plan_terminal_tilt_deg at the terminal switch, opening by this rate
-    with time-to-go up to max_tilt_deg (large lateral moves early, upright arrival)."""
-    terminal_deceleration: float = 2.0
-    """Deceleration (m/s^2) of the terminal descent-rate profile v = -sqrt(v_td^2 + 2 a y)."""
-    terminal_velocity_gain: float = 1.5
-    """Vertical speed loop gain (1/s) when slower than the touchdown speed."""
-    terminal_lateral_position_gain: float = 0.35
-    """Terminal horizontal PD law: position gain (1/s^2) ..."""
-    terminal_lateral_velocity_gain: float = 1.2
-    """... and velocity gain (1/s): damping ratio 1.0, so the ~1 s lag of the attitude loop
-    does not make it ring (touchdown needs horizontal speed < 1 m/s more than precision)."""
-    attitude_bandwidth: float = 2.0
-    """Natural frequency of the attitude PD loop (rad/s)."""
-    attitude_damping: float = 0.9
+    section: ClassVar[str] = "controller"
+
+    nodes: int = setting(20, "intervals of the re-solved program (0.05-1 s each over a 20 s landing)",
+                         lo=4, hi=200)
+    resolve_period_s: float = setting(1.0, "s between re-solves", lo=0.0, hi=60.0, lo_open=True)
+    tf_margin_s: float = setting(0.5, "s, landing epoch set this much later than the free-final-time "
+                                 "optimum at reset", lo=0.0, hi=30.0)
+    tf_extensions_s: tuple[float, ...] = setting(
+        (0.5, 1.0, 2.0, 4.0), "s, time-to-go increments tried, in order, when the previous edge is no "
+        "longer feasible", lo=0.0, hi=60.0, lo_open=True)
+    edge_search_step_s: float = setting(1.0, "s, step of the downward walk from the previous edge to an "
+                                        "infeasible time-to-go", lo=0.0, hi=math.inf, lo_open=True)
+    edge_tolerance_s: float = setting(0.05, "s, bisection tolerance on the feasibility edge at each "
+                                      "re-solve", lo=0.0, hi=math.inf, lo_open=True)
+    thrust_reserve: float = setting(0.05, "planner's Tmax = (1 - reserve) Tmax: authority kept for "
+                                    "feedback and thrust errors", lo=0.0, hi=0.5)
+    thrust_reserve_low: float = setting(0.02, "planner's Tmin = (1 + reserve_low) Tmin, so feedback can "
+                                        "also ask for less thrust", lo=0.0, hi=0.5)
+    max_tilt_deg: float = setting(20.0, "deg, thrust tilt limit of the plan (SPEC section 11)", lo=0.0,
+                                  hi=89.0)
+    command_tilt_deg: float = setting(25.0, "deg, tilt limit of the commanded thrust (plan + feedback)",
+                                      lo=0.0, hi=89.0)
+    glide_slope_deg: float = setting(5.0, "deg: Table-2 starts sit at >= 74 deg elevation, so it only "
+                                     "keeps plans from diving through the ground near the pad", lo=0.0,
+                                     hi=89.0)
+    touchdown_speed: float = setting(1.0, "m/s, vertical speed aimed for at y = 0: half C1's 2 m/s; "
+                                     "landing at exactly 0 would never cross y = 0", lo=0.0, hi=10.0,
+                                     lo_open=True)
+    position_gain: float = setting(0.3, "1/s^2, tracking feedback on the plan's position", lo=0.0, hi=100.0)
+    velocity_gain: float = setting(1.0, "1/s, tracking feedback on the plan's velocity", lo=0.0, hi=100.0)
+    terminal_time_s: float = setting(2.0, "s, the terminal law takes over when the plan has less than "
+                                     "this left ...", lo=0.0, hi=60.0)
+    terminal_altitude_m: float = setting(30.0, "m, ... or below this height: the last re-solves have "
+                                         "dt -> 0 and no slack", lo=0.0, hi=1000.0)
+    terminal_rescue_altitude_m: float = setting(
+        60.0, "m, below this a vehicle descending slower than the terminal profile (a hovering plan, "
+        "whose re-plans ring against the attitude lag) is handed to the terminal law too", lo=0.0,
+        hi=1000.0)
+    terminal_tilt_deg: float = setting(10.0, "deg, the terminal law's tilt limit min(this, 3 + 0.3 y)",
+                                       lo=0.0, hi=45.0)
+    lateral_speed_per_height: float = setting(
+        0.2, "1/s, plan constraint |v_h| <= k y + floor (0 disables): 21 m/s at 100 m", lo=0.0, hi=100.0)
+    lateral_speed_floor: float = setting(1.0, "m/s, the floor of that cap (the plan ends at zero "
+                                         "horizontal speed anyway)", lo=0.0, hi=100.0)
+    plan_terminal_tilt_deg: float = setting(
+        2.0, "deg, plan tilt limit over the terminal phase: the plan finishes its lateral work before "
+        "the terminal law takes over", lo=0.0, hi=45.0)
+    plan_close_time_s: float = setting(2.4, "s, the plan's tilt is held at plan_terminal_tilt_deg over "
+                                       "its last this long", lo=0.0, hi=60.0)
+    tilt_ramp_deg_per_s: float = setting(
+        5.0, "deg/s, the plan's tilt limit opens from plan_terminal_tilt_deg at the terminal switch by "
+        "this rate with time-to-go up to max_tilt_deg (large lateral moves early, upright arrival)",
+        lo=0.0, hi=100.0)
+    terminal_deceleration: float = setting(2.0, "m/s^2 of the terminal descent-rate profile "
+                                           "v = -sqrt(v_td^2 + 2 a y)", lo=0.0, hi=20.0, lo_open=True)
+    terminal_velocity_gain: float = setting(1.5, "1/s, vertical speed loop gain when slower than the "
+                                            "touchdown speed", lo=0.0, hi=100.0, lo_open=True)
+    terminal_lateral_position_gain: float = setting(0.35, "1/s^2, terminal horizontal PD law: position "
+                                                    "gain ...", lo=0.0, hi=100.0)
+    terminal_lateral_velocity_gain: float = setting(
+        1.2, "1/s, ... and velocity gain: damping ratio 1.0, so the ~1 s lag of the attitude loop does "
+        "not make it ring", lo=0.0, hi=100.0)
+    attitude_bandwidth: float = setting(2.0, "rad/s, natural frequency of the attitude PD loop: about "
+                                        "what minimum thrust can follow", lo=0.0, hi=100.0, lo_open=True)
+    attitude_damping: float = setting(0.9, "damping ratio of the attitude PD loop", lo=0.0, hi=10.0,
+                                      lo_open=True)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.nodes, int) or not 4 <= self.nodes <= 200:
-            raise ValueError(f"nodes must be an integer in [4, 200], got {self.nodes!r}")
-        require_fields(self, {
-            "resolve_period_s": (0.0, 60.0),
-            "tf_margin_s": (0.0, 30.0),
-            "thrust_reserve": (0.0, 0.5),
-            "thrust_reserve_low": (0.0, 0.5),
-            "max_tilt_deg": (0.0, 89.0),
-            "command_tilt_deg": (0.0, 89.0),
-            "glide_slope_deg": (0.0, 89.0),
-            "touchdown_speed": (0.0, 10.0),
-            "position_gain": (0.0, 100.0),
-            "velocity_gain": (0.0, 100.0),
-            "terminal_time_s": (0.0, 60.0),
-            "terminal_altitude_m": (0.0, 1000.0),
-            "terminal_rescue_altitude_m": (0.0, 1000.0),
-            "terminal_tilt_deg": (0.0, 45.0),
-            "lateral_speed_per_height": (0.0, 100.0),
-            "lateral_speed_floor": (0.0, 100.0),
-            "plan_terminal_tilt_deg": (0.0, 45.0),
-            "plan_close_time_s": (0.0, 60.0),
-            "tilt_ramp_deg_per_s": (0.0, 100.0),
-            "terminal_deceleration": (0.0, 20.0),
-            "terminal_velocity_gain": (0.0, 100.0),
-            "terminal_lateral_position_gain": (0.0, 100.0),
-            "terminal_lateral_velocity_gain": (0.0, 100.0),
-            "attitude_bandwidth": (0.0, 100.0),
-            "attitude_damping": (0.0, 10.0),
-        }, open_low=("resolve_period_s", "touchdown_speed", "terminal_deceleration", "terminal_velocity_gain",
-                     "attitude_bandwidth", "attitude_damping"))
-        for ext in self.tf_extensions_s:
-            _check_range("tf_extensions_s[i]", ext, 0.0, 60.0, open_low=True)
+        validate(self)
 
 
 @dataclass(frozen=True)

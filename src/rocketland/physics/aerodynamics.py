@@ -22,8 +22,9 @@ Aerodynamic torque is neglected, as in the paper (section 2.1).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
-from rocketland.physics.validation import require_fields
+from rocketland.fields import setting, validate
 
 
 @dataclass(frozen=True)
@@ -37,14 +38,19 @@ class AeroParams:
         normal_slope: C_N_eta (per rad).
     """
 
-    axial_coefficient_0: float = 0.82
-    mach_limit: float = 1.0
-    axial_eta2: float = 0.5
-    normal_slope: float = 2.0
+    section: ClassVar[str] = "aero"
+
+    axial_coefficient_0: float = setting(
+        0.82, "C_A0: flat-faced cylinder in axial flow, L/D >= 2 (Hoerner, ch. 3)", lo=0.0, hi=5.0)
+    mach_limit: float = setting(1.0, "C_A is held above this Mach number: the descent stays below "
+                                "M = 0.75, the model is not meant for supersonic flight", lo=0.0, hi=5.0)
+    axial_eta2: float = setting(0.5, "C_A_eta2, per rad^2: axial force falling with angle of attack, "
+                                "a placeholder of the right sign (1.5 % at 10 deg)", lo=0.0, hi=20.0)
+    normal_slope: float = setting(2.0, "C_N_eta, per rad: slender-body normal-force slope (Munk 1924, "
+                                  "Barrowman 1967)", lo=0.0, hi=20.0)
 
     def __post_init__(self) -> None:
-        require_fields(self, {"axial_coefficient_0": (0.0, 5.0), "mach_limit": (0.0, 5.0),
-                              "axial_eta2": (0.0, 20.0), "normal_slope": (0.0, 20.0)})
+        validate(self)
 
     def axial(self, mach: float) -> float:
         """C_A at a Mach number (the kernel's formula, for users and tests)."""

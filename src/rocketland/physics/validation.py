@@ -1,4 +1,6 @@
-"""Range checks shared by every config dataclass: errors name the field and the allowed range."""
+"""The older range checks, still used by :class:`rocketland.guidance.GuidanceConfig` (the
+planner's parameters) alone; every other config dataclass declares its fields with
+:func:`rocketland.fields.setting` and checks them with :func:`rocketland.fields.validate`."""
 
 from __future__ import annotations
 

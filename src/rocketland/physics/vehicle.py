@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from rocketland.fields import require, setting, validate
 from rocketland.physics.constants import STANDARD_GRAVITY
-from rocketland.physics.validation import require_fields
 
 
 @dataclass(frozen=True)
@@ -37,27 +38,42 @@ class VehicleParams:
         gimbal_max_deg: deg, gimbal limit delta_max for both axes. **Not given by the
             paper**; 10 deg lies in the usual 5-15 deg range of first-stage engines (SPEC 4)
             and gives about 2.6 MN m of pitch torque at full thrust (0.55 rad/s^2 at 35 t).
+
+    Besides each field's range: ``dry_mass <= initial_mass``, ``thrust_min <= thrust_max``
+    and ``nozzle_arm <= length``.
     """
 
-    initial_mass: float = 35_000.0
-    dry_mass: float = 27_000.0
-    thrust_min: float = 250_000.0
-    thrust_max: float = 750_000.0
-    isp: float = 345.0
-    radius: float = 1.85
-    length: float = 40.0
-    reference_area: float = 10.75
-    nozzle_arm: float = 20.0
-    gimbal_max_deg: float = 10.0
+    section: ClassVar[str] = "vehicle"
+
+    initial_mass: float = setting(35_000.0, "kg, mass at the start of the landing burn (Table 1)",
+                                  lo=0.0, hi=1e7, lo_open=True, paper=True)
+    dry_mass: float = setting(
+        27_000.0, "kg, not given by the paper: leaves 8,000 kg of propellant, about twice the "
+        "fuel-optimal need and 36 s at full thrust (at most initial_mass)", lo=0.0, hi=1e7)
+    thrust_min: float = setting(250_000.0, "N, lowest thrust of the lit engine (Table 1; at most "
+                                "thrust_max)", lo=0.0, hi=1e9, paper=True)
+    thrust_max: float = setting(750_000.0, "N, full thrust (Table 1)", lo=0.0, hi=1e9, lo_open=True,
+                                paper=True)
+    isp: float = setting(345.0, "s, specific impulse (Table 1)", lo=0.0, hi=1e4, lo_open=True, paper=True)
+    radius: float = setting(1.85, "m, Table 1's 3.7 m is the diameter: its reference area 10.75 m^2 "
+                            "= pi (1.85 m)^2", lo=0.0, hi=100.0, lo_open=True, paper=True)
+    length: float = setting(40.0, "m, cylinder height h (Table 1)", lo=0.0, hi=1000.0, lo_open=True,
+                            paper=True)
+    reference_area: float = setting(10.75, "m^2, aerodynamic reference area S_ref (Table 1)", lo=0.0,
+                                    hi=1e4, lo_open=True, paper=True)
+    nozzle_arm: float = setting(20.0, "m, centre of mass to gimbal point: the paper's torque (h/2)|T| "
+                                "puts the nozzle at the tail (at most length)", lo=0.0, hi=1000.0,
+                                paper=True)
+    gimbal_max_deg: float = setting(
+        10.0, "deg, not given by the paper: inside the usual 5-15 deg of first-stage engines, "
+        "about 2.6 MN m of pitch torque at full thrust", lo=0.0, hi=45.0)
 
     def __post_init__(self) -> None:
-        positive = ("initial_mass", "thrust_max", "isp", "radius", "length", "reference_area")
-        require_fields(self, {"initial_mass": (0.0, 1e7), "thrust_max": (0.0, 1e9), "isp": (0.0, 1e4),
-                              "radius": (0.0, 100.0), "length": (0.0, 1000.0), "reference_area": (0.0, 1e4),
-                              "gimbal_max_deg": (0.0, 45.0)}, open_low=positive)
+        validate(self)
         # limits that depend on other fields
-        require_fields(self, {"dry_mass": (0.0, self.initial_mass), "thrust_min": (0.0, self.thrust_max),
-                              "nozzle_arm": (0.0, self.length)})
+        require("vehicle.dry_mass", self.dry_mass, 0.0, self.initial_mass, why=" (at most initial_mass)")
+        require("vehicle.thrust_min", self.thrust_min, 0.0, self.thrust_max, why=" (at most thrust_max)")
+        require("vehicle.nozzle_arm", self.nozzle_arm, 0.0, self.length, why=" (at most length)")
 
     @property
     def propellant_mass(self) -> float:
