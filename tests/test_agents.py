@@ -117,6 +117,57 @@ def test_truncated_transitions_bootstrap_terminated_do_not(algo):
     assert abs(y[0].item() - 1.0) > 1e-6
 
 
+def test_n_step_window_matches_a_hand_computation():
+    """Two envs, n = 3, gamma 0.5. Env 0 terminates at step 1 (its next episode starts at 2);
+    env 1 is truncated at step 2 (true final obs 99). Then a flush at step 3."""
+    from rocketland.agents.buffer import NStepWindow
+
+    buf = ReplayBuffer(1, 1, capacity=20)
+    window = NStepWindow(buf, 3, 0.5)
+    rewards = [[1.0, 10.0], [2.0, 20.0], [4.0, 40.0], [8.0, 80.0]]
+    terminated = [[False, False], [True, False], [False, False], [False, False]]
+    truncated = [[False, False], [False, False], [False, True], [False, False]]
+    for t in range(4):
+        obs = np.array([[t], [100 + t]], dtype=np.float32)
+        next_obs = np.array([[t + 1], [100 + t + 1]], dtype=np.float32)  # autoreset obs where done
+        done = np.logical_or(terminated[t], truncated[t])
+        infos = {"final_obs": np.array([[50.0], [99.0]], dtype=np.float32), "_final_obs": done}
+        window.add_vector_step(obs, np.zeros((2, 1)), np.array(rewards[t]), next_obs,
+                               np.array(terminated[t]), np.array(truncated[t]), infos)
+    assert len(buf) == 4  # two vector steps written: the window holds 3 until the flush
+    window.flush()
+    rows = {(float(buf.obs[i, 0]), ): (float(buf.rewards[i]), float(buf.next_obs[i, 0]),
+                                       float(buf.terminated[i]), float(buf.steps[i]))
+            for i in range(len(buf))}
+    expected = {
+        (0.0,): (1 + 0.5 * 2, 50.0, 1.0, 2.0),            # ends at its termination (step 1)
+        (1.0,): (2.0, 50.0, 1.0, 1.0),
+        (2.0,): (4 + 0.5 * 8, 4.0, 0.0, 2.0),            # the next episode; flushed at step 3
+        (3.0,): (8.0, 4.0, 0.0, 1.0),
+        (100.0,): (10 + 0.5 * 20 + 0.25 * 40, 99.0, 0.0, 3.0),  # truncated at step 2: bootstrap
+        (101.0,): (20 + 0.5 * 40, 99.0, 0.0, 2.0),
+        (102.0,): (40.0, 99.0, 0.0, 1.0),
+        (103.0,): (80.0, 104.0, 0.0, 1.0),
+    }
+    assert rows == expected  # sums of powers of two: exact in float32
+
+
+def test_n_step_target_discounts_by_gamma_to_the_steps():
+    agent = make_agent(OBS, ACT, AgentConfig(algo="td3", hidden_sizes=(8, 8), target_noise=0.0), seed=0)
+    rng = np.random.default_rng(0)
+    batch = {"obs": rng.normal(size=(4, OBS)).astype(np.float32),
+             "actions": rng.uniform(-1, 1, (4, ACT)).astype(np.float32),
+             "rewards": np.ones(4, np.float32), "next_obs": rng.normal(size=(4, OBS)).astype(np.float32),
+             "terminated": np.zeros(4, np.float32), "steps": np.array([1, 2, 3, 1], np.float32)}
+    b = agent.batch_to_tensors(batch)
+    y = agent.target_values(b)
+    one_step = agent.target_values({k: v for k, v in b.items() if k != "steps"})
+    q = (one_step - 1.0) / agent.cfg.gamma  # min_j Q'_j(s', pi'(s'))
+    expected = 1.0 + agent.cfg.gamma ** torch.tensor([1.0, 2.0, 3.0, 1.0]) * q
+    assert torch.allclose(y, expected, rtol=1e-6)
+    assert torch.equal(y[[0, 3]], one_step[[0, 3]])
+
+
 def test_buffer_wraps_and_roundtrips_arrays():
     buf = ReplayBuffer(OBS, ACT, capacity=4)
     for i in range(6):

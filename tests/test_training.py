@@ -255,17 +255,18 @@ def test_warm_start_begins_from_the_policy_file_and_records_it(tmp_path):
                 progress=False, tensorboard=False)
 
 
-def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path):
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_step):
     """The parallel recipe's machinery: many rocket envs, running observation statistics,
-    a fractional update ratio (2 updates per vector step), a crash and a resume: the resumed
-    run equals the uninterrupted one (weights, statistics, curve, policy)."""
+    a fractional update ratio (2 updates per vector step), n-step returns, a crash and a
+    resume: the resumed run equals the uninterrupted one (weights, statistics, curve, policy)."""
     pytest.importorskip("numba")
 
     def cfg():
         return config_from_dict({"agent": {"hidden_sizes": [16, 16], "batch_size": 128,
                                            "num_noise_samples": 2, "learning_starts": 256,
                                            "updates_per_step": 2 / 64, "obs_normalization": True,
-                                           "buffer_size": 4096, "tau": 0.1},
+                                           "buffer_size": 4096, "tau": 0.1, "n_step": n_step},
                                  "run": {"total_steps": 64 * 24, "num_envs": 64, "eval_every": 0,
                                          "eval_episodes": 2, "checkpoint_every": 64 * 10,
                                          "log_every": 64 * 4, "num_threads": 1, "device": "cpu",

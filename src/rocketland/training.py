@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rocketland.agents.buffer import ReplayBuffer
+from rocketland.agents.buffer import NStepWindow, ReplayBuffer
 from rocketland.agents.core import OffPolicyAgent, make_agent
 from rocketland.agents.policy import load_policy, save_policy
 from rocketland.config import TrainConfig, config_from_dict
@@ -131,6 +131,7 @@ class Trainer(RunBase):
         # full capacity even for short runs (pages never written are never allocated), so a
         # run extended on resume keeps exactly the buffer an uninterrupted run would have
         self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, agent_cfg.buffer_size)
+        self.window = NStepWindow(self.buffer, agent_cfg.n_step, agent_cfg.gamma)
         # imitation (rocketland.imitation): the teacher's labels and the phase's record
         self.teacher_labels: dict[str, np.ndarray] | None = None
         self.imitation_record: dict[str, Any] | None = None
@@ -212,8 +213,9 @@ class Trainer(RunBase):
                 action = self.agent.act(obs, self.rng)
             next_obs, reward, terminated, truncated, infos = self.envs.step(
                 self.scaler.to_env(action))
-            # 2. store (the buffer handles final_obs and terminated-vs-truncated)
-            self.buffer.add_vector_step(obs, action, reward, next_obs, terminated, truncated,
+            # 2. store (the buffer module handles final_obs, terminated-vs-truncated and
+            # n-step returns)
+            self.window.add_vector_step(obs, action, reward, next_obs, terminated, truncated,
                                         infos)
             obs = next_obs
             self.global_step += n
@@ -246,6 +248,7 @@ class Trainer(RunBase):
                 return {"global_step": self.global_step, "stopped": True}
             if run.checkpoint_every and self.global_step % run.checkpoint_every < n \
                     and self.global_step < run.total_steps:
+                self.window.flush()  # every env restarts with the next segment
                 self.save_checkpoint()
                 self.segment += 1
                 obs = self._start_segment()
@@ -253,6 +256,7 @@ class Trainer(RunBase):
             bar.close()
         if not run.eval_every or self.global_step % run.eval_every >= n:
             self._run_eval()  # always end with an evaluation of the final policy
+        self.window.flush()
         self.save_checkpoint()
         self._save_final_policy(training_record(self.cfg, self.global_step, self.episodes,
                                                 self.agent.num_updates, self.wall_clock_s(),

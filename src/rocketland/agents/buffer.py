@@ -11,6 +11,10 @@ The one subtle part of off-policy training with vector environments lives here, 
   bootstrapping. ``truncated`` (time limit, or a checkpoint cutting the episode) is not a
   property of the task, so the target still bootstraps from ``next_obs``: we store
   ``terminated`` alone as the done mask (Pardo et al. 2018, "Time Limits in RL").
+* n-step returns (:class:`NStepWindow`) sum the rewards of up to n steps of one env into a
+  transition and stop at the first end of its episode, whichever kind: a termination stops
+  the bootstrap, a truncation bootstraps from its true final observation. Each transition
+  keeps the number of rewards it sums (``steps``), so the target discounts by gamma^steps.
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ def true_next_obs(next_obs: np.ndarray, infos: dict[str, Any], done: np.ndarray)
 class ReplayBuffer:
     """Ring buffer with room for ``capacity`` transitions, all arrays allocated up front."""
 
-    ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated")
+    ARRAYS = ("obs", "actions", "rewards", "next_obs", "terminated", "steps")
 
     def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1_000_000):
         self.obs_dim, self.act_dim, self.capacity = int(obs_dim), int(act_dim), int(capacity)
@@ -51,18 +55,23 @@ class ReplayBuffer:
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         # the bootstrap mask: 1 where the next state is absorbing (terminated), 0 otherwise
         self.terminated = np.zeros((capacity,), dtype=np.float32)
+        # rewards summed into each transition (n-step returns; 1 = the one-step transition)
+        self.steps = np.ones((capacity,), dtype=np.float32)
         self.pos = 0  # next slot to write
         self.size = 0  # number of valid transitions
 
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs, actions, rewards, next_obs, terminated) -> None:
-        """Store a batch of transitions whose ``next_obs`` is already the true next state."""
+    def add(self, obs, actions, rewards, next_obs, terminated, steps=None) -> None:
+        """Store a batch of transitions whose ``next_obs`` is already the true next state
+        (``steps``: rewards summed into each, default 1)."""
         n = len(rewards)
+        steps = np.ones(n, dtype=np.float32) if steps is None else steps
         if n > self.capacity:  # only the newest ``capacity`` rows survive the wrap
-            obs, actions, rewards, next_obs, terminated = (
-                np.asarray(x)[n - self.capacity:] for x in (obs, actions, rewards, next_obs, terminated))
+            obs, actions, rewards, next_obs, terminated, steps = (
+                np.asarray(x)[n - self.capacity:]
+                for x in (obs, actions, rewards, next_obs, terminated, steps))
             self.pos = (self.pos + n - self.capacity) % self.capacity
             n = self.capacity
         # at most two contiguous slices (before and after the wrap), no index arrays
@@ -75,6 +84,7 @@ class ReplayBuffer:
                 self.rewards[dst] = np.asarray(rewards)[src]
                 self.next_obs[dst] = np.asarray(next_obs)[src]
                 self.terminated[dst] = np.asarray(terminated)[src]
+                self.steps[dst] = np.asarray(steps)[src]
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
@@ -111,9 +121,63 @@ class ReplayBuffer:
                 f"{(capacity, obs_dim, act_dim)}, this run has "
                 f"{(self.capacity, self.obs_dim, self.act_dim)}")
         for name in self.ARRAYS:
+            if name == "steps" and name not in arrays:
+                self.steps[:size] = 1.0  # a checkpoint from before n-step returns: one-step
+                continue
             data = arrays[name]
             if data.shape[0] != size:
                 raise ValueError(f"replay buffer array {name!r} has {data.shape[0]} rows, "
                                  f"expected {size}")
             getattr(self, name)[:size] = data
         self.pos, self.size = pos, size
+
+
+class NStepWindow:
+    """n-step transitions of a vector env (Sutton & Barto 2018, section 7.1; Rainbow and
+    FastTD3 use them), written to a :class:`ReplayBuffer`.
+
+    The newest ``n`` vector steps wait in the window; the oldest then becomes, for each env,
+    ``(s_t, a_t, sum_{j<k} gamma^j r_{t+j}, s_{t+k}, terminated_{t+k-1}, k)`` with ``k`` up to
+    ``n``, cut at the first step that ended the env's episode (terminated or truncated; the
+    next episode's steps never mix in). :meth:`flush` writes out what waits with fewer than
+    ``n`` steps, bootstrapping from the last one (a checkpoint resets every env, so an episode
+    cut there is a truncation). ``n = 1`` stores each step as it comes, exactly as
+    :meth:`ReplayBuffer.add_vector_step`.
+    """
+
+    def __init__(self, buffer: ReplayBuffer, n: int, gamma: float):
+        if n < 1:
+            raise ValueError(f"n-step window needs n >= 1, got {n}")
+        self.buffer, self.n, self.gamma = buffer, int(n), float(gamma)
+        self.window: list[tuple[np.ndarray, ...]] = []
+
+    def add_vector_step(self, obs, actions, rewards, next_obs, terminated, truncated,
+                        infos: dict[str, Any]) -> None:
+        """Take one step of a SAME_STEP-autoreset vector env (see the module docstring)."""
+        terminated = np.asarray(terminated, dtype=bool)
+        done = terminated | np.asarray(truncated, dtype=bool)
+        real_next = true_next_obs(next_obs, infos, done)
+        self.window.append((np.asarray(obs), np.asarray(actions), np.asarray(rewards, dtype=np.float64),
+                            real_next, terminated, done))
+        if len(self.window) == self.n:
+            self._write_oldest()
+
+    def flush(self) -> None:
+        """Write every waiting step (an episode cut here bootstraps from its last state)."""
+        while self.window:
+            self._write_oldest()
+
+    def _write_oldest(self) -> None:
+        obs, actions, ret, next_obs, term, done = self.window.pop(0)
+        if self.window:
+            ret, next_obs, term = ret.copy(), next_obs.copy(), term.copy()
+            steps = np.ones(len(ret), dtype=np.float32)
+            alive = ~done
+            for j, (_, _, r, nxt, t, d) in enumerate(self.window, start=1):
+                ret[alive] += self.gamma ** j * r[alive]
+                next_obs[alive], term[alive] = nxt[alive], t[alive]
+                steps[alive] += 1.0
+                alive &= ~d
+        else:
+            steps = None
+        self.buffer.add(obs, actions, ret, next_obs, term.astype(np.float32), steps)

@@ -84,6 +84,11 @@ class AgentConfig:
         1.0, "gradient updates per environment step (a vector step of N envs gets N times "
         "that); fractions such as 0.25 spread updates evenly over env steps",
         lo=0.001, hi=1000.0)
+    n_step: int = _f(
+        1, "rewards summed into each stored transition before the critic bootstraps (n-step "
+        "returns, Sutton & Barto 7.1; Rainbow, FastTD3); 1 = the one-step TD target of TD3 "
+        "and SD3. A rocket episode is ~250 steps of 0.1 s, so with gamma 0.995 a one-step "
+        "target carries the touchdown's reward back one step per update round", lo=1, hi=1000)
     policy_delay: int = _f(
         2, "TD3 only: actor and targets updated every 2nd critic update (Fujimoto et al.); "
         "DDPG and SD3 always use 1", lo=1, hi=100)

@@ -132,6 +132,12 @@ class OffPolicyAgent:
                 out[key] = self.normalize(out[key])
         return out
 
+    def discount(self, b: dict[str, torch.Tensor]) -> torch.Tensor | float:
+        """gamma^k of each transition, k the rewards summed into it (n-step returns; a batch
+        without ``steps`` is one-step: gamma)."""
+        steps = b.get("steps")
+        return self.cfg.gamma if steps is None else self.cfg.gamma ** steps
+
     def cloning_tensors(self, cloning: dict[str, Any] | None) -> dict[str, Any] | None:
         if cloning is None:
             return None
@@ -281,7 +287,7 @@ class TD3Agent(OffPolicyAgent):
 
     @torch.no_grad()
     def target_values(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
-        """y = r + gamma (1 - d) min_j Q'_j(s', clip(pi'(s') + clip(eps, -c, c), -1, 1)),
+        """y = r + gamma^k (1 - d) min_j Q'_j(s', clip(pi'(s') + clip(eps, -c, c), -1, 1)),
         eps ~ N(0, sigma^2) from the agent's noise generator; [B], fp32."""
         with self.autocast():
             next_action = self.actor_target(b["next_obs"]).float()
@@ -292,7 +298,7 @@ class TD3Agent(OffPolicyAgent):
                 next_action = (next_action + noise).clamp(-1.0, 1.0)
             next_q = torch.stack([target(b["next_obs"], next_action).float()
                                   for target in self.critic_targets]).amin(0)
-        return b["rewards"] + self.cfg.gamma * (1.0 - b["terminated"]) * next_q
+        return b["rewards"] + self.discount(b) * (1.0 - b["terminated"]) * next_q
 
     def update(self, batch: dict[str, np.ndarray], cloning: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
@@ -390,7 +396,7 @@ class SD3Agent(OffPolicyAgent):
                                                 for critic in self.critic_targets)).float()
                                 for i in range(0, batch_size, step)], dim=1)  # [2, B, K]
         soft_value = softmax_operator(next_q, cfg.beta, log_density)  # [2, B]
-        return b["rewards"] + cfg.gamma * (1.0 - b["terminated"]) * soft_value
+        return b["rewards"] + self.discount(b) * (1.0 - b["terminated"]) * soft_value
 
     def update(self, batch: dict[str, np.ndarray], cloning: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
