@@ -178,20 +178,39 @@ def test_direct_clarabel_call_equals_cvxpy_solve_bit_for_bit():
 
 
 @pytest.mark.parametrize(
-    ("changes", "field_name"),
+    ("changes", "message"),
     [
-        ({"thrust_min_n": -1.0}, "thrust_min_n"),
-        ({"thrust_max_n": 100e3}, "thrust_max_n"),  # below thrust_min_n
-        ({"max_tilt_deg": 95.0}, "max_tilt_deg"),
-        ({"glide_slope_deg": -1.0}, "glide_slope_deg"),
-        ({"nodes": 2}, "nodes"),
-        ({"gravity": (0.0, 9.8, 0.0)}, "gravity"),
-        ({"isp_s": 0.0}, "isp_s"),
+        ({"thrust_min_n": -1.0},
+         r"^guidance\.thrust_min_n = -1\.0 is out of range; must be in \(0\.0, 1000000000\.0\]$"),
+        ({"thrust_max_n": 100e3},  # below thrust_min_n
+         r"^guidance\.thrust_max_n = 100000\.0 is out of range; must be in \(250000\.0, 1000000000\.0\] "
+         r"\(above thrust_min_n\)$"),
+        ({"thrust_max_n": 250e3}, r"^guidance\.thrust_max_n = 250000\.0 is out of range; must be in \(250000\.0"),
+        ({"max_tilt_deg": 95.0}, r"^guidance\.max_tilt_deg = 95\.0 is out of range; must be in \[0\.0, 89\.0\]$"),
+        ({"glide_slope_deg": -1.0}, r"^guidance\.glide_slope_deg = -1\.0 is out of range; must be in \[0\.0, 89\.0\]$"),
+        ({"nodes": 2}, r"^guidance\.nodes = 2 is out of range; must be in \[4, 500\]$"),
+        ({"nodes": 20.5}, r"^guidance\.nodes must be an integer in \[4, 500\], got 20\.5$"),
+        ({"gravity": (0.0, 9.8, 0.0)}, r"^guidance\.gravity\[1\] = 9\.8 is out of range; must be < 0"),
+        ({"gravity": (0.0, -9.8)}, r"^guidance\.gravity must be a list of 3 numbers"),
+        ({"target_velocity": (0.0, math.inf, 0.0)},
+         r"^guidance\.target_velocity\[1\] = inf is out of range; must be finite$"),
+        ({"isp_s": 0.0}, r"^guidance\.isp_s = 0\.0 is out of range; must be in \(0\.0, 100000\.0\]$"),
+        ({"max_final_time_s": math.nan},
+         r"^guidance\.max_final_time_s must be a number in \(0\.0, 10000\.0\], got nan$"),
     ],
 )
-def test_bad_config_names_the_field(changes, field_name):
-    with pytest.raises(ValueError, match=field_name):
+def test_bad_config_names_the_field_and_its_range(changes, message):
+    with pytest.raises(ValueError, match=message):
         GuidanceConfig(**changes)
+
+
+def test_config_takes_numpy_numbers_and_stores_python_ones():
+    config = GuidanceConfig(thrust_min_n=np.float64(2e5), thrust_max_n=np.float32(7e5), nodes=np.int64(20),
+                            gravity=np.array([0.0, -9.8, 0.0]), target_velocity=[0, -1, 0])
+    assert config.thrust_min_n == 2e5 and type(config.thrust_max_n) is float and config.thrust_max_n == 7e5
+    assert config.nodes == 20 and type(config.nodes) is int
+    assert config.gravity == (0.0, -9.8, 0.0) and config.target_velocity == (0.0, -1.0, 0.0)
+    assert config.with_changes(max_tilt_deg=15).max_tilt_deg == 15.0
 
 
 def test_bad_state_names_the_field():

@@ -9,18 +9,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from rocketland.physics.validation import require_in_range
+from rocketland.fields import require, setting, validate
 
 STANDARD_GRAVITY = 9.80665  # m/s^2, defines Isp in seconds (and the planner's default |g|)
 
-
-def _check_range(name: str, value: float, low: float, high: float, *, open_low: bool = False):
-    """Raise a ValueError naming the field and its allowed range when ``value`` is outside it."""
-    require_in_range("", name, value, low, high, low_open=open_low)
+_VECTORS = ("gravity", "target_position", "target_velocity")
 
 
 @dataclass(frozen=True)
@@ -31,54 +28,54 @@ class GuidanceConfig:
     mass under a **constant** gravity vector and the engine thrust, with no drag: that is the
     model the planner uses, whatever the simulator it flies in (J2, Earth rotation and drag are
     left to re-planning to absorb; drag only ever helps braking, so ignoring it is conservative).
+
+    Besides each field's range: ``thrust_max_n > thrust_min_n``, every entry of ``gravity``,
+    ``target_position`` and ``target_velocity`` finite, and ``gravity[1]`` (vertical) < 0.
     """
 
-    thrust_min_n: float = 250e3
-    """Lowest thrust of the lit engine (N). Positive: the engine cannot be shut down."""
-    thrust_max_n: float = 750e3
-    """Highest thrust (N)."""
-    isp_s: float = 345.0
-    """Specific impulse (s); mass flow is |T| / (isp_s * g0)."""
-    dry_mass_kg: float = 20_000.0
-    """Lowest mass the vehicle may reach (kg): structure plus unusable propellant."""
-    max_tilt_deg: float = 20.0
-    """Largest angle between the thrust vector and the local vertical (deg), SPEC section 11."""
-    glide_slope_deg: float = 5.0
-    """Smallest elevation of the vehicle seen from the pad (deg): r_y >= tan(angle)*|r_xz|.
-    Keeps plans above ground; Table 2 starts sit at >= 74 deg elevation so 5 deg never binds
-    there, it only stops plans that dive under the surface near the pad."""
-    gravity: tuple[float, float, float] = (0.0, -STANDARD_GRAVITY, 0.0)
-    """Constant gravity vector of the planner's model, launch frame (m/s^2)."""
-    target_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Where the plan ends (m), launch frame."""
-    target_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Velocity at the end of the plan (m/s)."""
-    nodes: int = 50
-    """Number of time intervals of the discretised trajectory (first-order hold on u, sigma)."""
-    final_time_tolerance_s: float = 0.01
-    """Width of the final-time bracket at which the free-final-time search stops (s)."""
-    max_final_time_s: float = 60.0
-    """Longest flight time the search considers (s); also capped by burn-out at minimum thrust."""
+    section: ClassVar[str] = "guidance"
+
+    thrust_min_n: float = setting(250e3, "N, lowest thrust of the lit engine (Table 1): positive, the "
+                                  "engine cannot be shut down", lo=0.0, hi=1e9, lo_open=True, paper=True)
+    thrust_max_n: float = setting(750e3, "N, highest thrust (Table 1; above thrust_min_n)", lo=0.0, hi=1e9,
+                                  lo_open=True, paper=True)
+    isp_s: float = setting(345.0, "s, specific impulse (Table 1); mass flow is |T| / (isp_s g0)", lo=0.0,
+                           hi=1e5, lo_open=True, paper=True)
+    dry_mass_kg: float = setting(20_000.0, "kg, lowest mass the vehicle may reach: structure plus "
+                                 "unusable propellant", lo=0.0, hi=1e9, lo_open=True)
+    max_tilt_deg: float = setting(20.0, "deg, largest angle between the thrust vector and the local "
+                                  "vertical (SPEC section 11)", lo=0.0, hi=89.0)
+    glide_slope_deg: float = setting(
+        5.0, "deg, smallest elevation of the vehicle seen from the pad, r_y >= tan(angle) |r_xz|: "
+        "Table-2 starts sit at >= 74 deg elevation, so it never binds there, it only stops plans "
+        "that dive under the surface near the pad", lo=0.0, hi=89.0)
+    gravity: tuple[float, float, float] = setting(
+        (0.0, -STANDARD_GRAVITY, 0.0), "m/s^2, constant gravity vector of the planner's model, launch "
+        "frame: standard gravity, down (finite; gravity[1] < 0)", lo=-math.inf, hi=math.inf)
+    target_position: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0), "m, where the plan ends, launch frame: the pad (finite)", lo=-math.inf,
+        hi=math.inf)
+    target_velocity: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0), "m/s, velocity at the end of the plan (finite)", lo=-math.inf, hi=math.inf)
+    nodes: int = setting(50, "time intervals of the discretised trajectory (first-order hold on u, "
+                         "sigma): the offline optimum's N", lo=4, hi=500)
+    final_time_tolerance_s: float = setting(0.01, "s, width of the final-time bracket at which the "
+                                            "free-final-time search stops", lo=0.0, hi=10.0, lo_open=True)
+    max_final_time_s: float = setting(60.0, "s, longest flight time the search considers; also capped "
+                                      "by burn-out at minimum thrust", lo=0.0, hi=1e4, lo_open=True)
 
     def __post_init__(self) -> None:
-        _check_range("thrust_min_n", self.thrust_min_n, 0.0, 1e9, open_low=True)
-        _check_range("thrust_max_n", self.thrust_max_n, self.thrust_min_n, 1e9, open_low=True)
-        _check_range("isp_s", self.isp_s, 0.0, 1e5, open_low=True)
-        _check_range("dry_mass_kg", self.dry_mass_kg, 0.0, 1e9, open_low=True)
-        _check_range("max_tilt_deg", self.max_tilt_deg, 0.0, 89.0)
-        _check_range("glide_slope_deg", self.glide_slope_deg, 0.0, 89.0)
-        _check_range("final_time_tolerance_s", self.final_time_tolerance_s, 0.0, 10.0,
-                     open_low=True)
-        _check_range("max_final_time_s", self.max_final_time_s, 0.0, 1e4, open_low=True)
-        if not isinstance(self.nodes, int | np.integer) or not 4 <= int(self.nodes) <= 500:
-            raise ValueError(f"nodes must be an integer in [4, 500], got {self.nodes!r}")
-        for name in ("gravity", "target_position", "target_velocity"):
-            vec = np.asarray(getattr(self, name), dtype=float)
-            if vec.shape != (3,) or not np.all(np.isfinite(vec)):
-                raise ValueError(f"{name} must be 3 finite numbers, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, tuple(float(x) for x in vec))
+        validate(self)
+        # limits that depend on other fields, and what one range cannot say
+        require("guidance.thrust_max_n", self.thrust_max_n, self.thrust_min_n, 1e9, lo_open=True,
+                why=" (above thrust_min_n)")
+        for name in _VECTORS:
+            for i, value in enumerate(getattr(self, name)):
+                if not math.isfinite(value):
+                    raise ValueError(f"guidance.{name}[{i}] = {value!r} is out of range; must be finite")
         if self.gravity[1] >= 0.0:
-            raise ValueError(f"gravity[1] (vertical) must be < 0, got {self.gravity[1]!r}")
+            raise ValueError(f"guidance.gravity[1] = {self.gravity[1]!r} is out of range; must be < 0 "
+                             "(vertical: down)")
 
     @property
     def mass_flow_per_newton(self) -> float:
