@@ -199,6 +199,11 @@ def test_keep_best_ships_the_networks_of_the_best_periodic_evaluation(tmp_path, 
     kept = actor_weights(best)
     assert kept and all(torch.equal(kept[k], seen[1536][k]) for k in kept)
     assert not all(torch.equal(kept[k], seen[2048][k]) for k in kept)
+    from rocketland.training import export_policy
+
+    exported = export_policy(best, tmp_path / "out" / "kept.json")  # from the final checkpoint
+    assert json.loads(exported.read_text())["training"]["kept_eval"]["env_steps"] == 1536
+    assert (tmp_path / "out" / "kept.safetensors").read_bytes() == (best / "policy.safetensors").read_bytes()
     last = run("last", keep_best=False)
     assert "kept_eval" not in json.loads((last / "policy.json").read_text())["training"]
     final = actor_weights(last)

@@ -284,6 +284,27 @@ def machine_description() -> dict[str, Any]:
             "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
 
 
+def write_kept_policy(run_dir: Path, out: Path, record: dict[str, Any],
+                      kept_eval: dict[str, Any]) -> Path:
+    """Write ``out`` (``NAME.json`` + ``NAME.safetensors``): the networks ``run.keep_best``
+    kept in ``run_dir/best.json``, with the whole run's ``record`` and ``kept_eval`` (the
+    evaluation that chose them, as the checkpoint or the trainer knows it). Refuses a
+    ``best.json`` that is not that evaluation's (written after the newest checkpoint)."""
+    best = run_dir / f"{BEST_STEM}.json"
+    if not best.exists():
+        raise ValueError(f"{run_dir} keeps its best networks (run.keep_best) but has no {best.name}")
+    meta = json.loads(best.read_text())
+    if (meta.get("training") or {}).get("kept_eval") != kept_eval:
+        raise ValueError(f"{best} holds the evaluation {meta.get('training', {}).get('kept_eval')}, the "
+                         f"newest checkpoint keeps {kept_eval}: export again after the next checkpoint")
+    weights = (run_dir / meta["weights"]).read_bytes()
+    meta["weights"] = f"{out.stem}.safetensors"
+    meta["training"] = {**record, "kept_eval": kept_eval}
+    atomic_write_bytes(out.parent / meta["weights"], weights)
+    atomic_write_bytes(out, (json.dumps(meta, indent=2) + "\n").encode())
+    return out
+
+
 def training_record(cfg: TrainConfig, global_step: int, episodes: int, num_updates: int,
                     wall_clock_s: float, machine: dict[str, Any],
                     last_eval: dict[str, float], state: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -426,13 +447,8 @@ class RunBase:
     def _save_final_policy(self, record: dict[str, Any]) -> None:
         """``policy.json``: the last networks, or with ``run.keep_best`` the kept ones (their
         evaluation in ``record["kept_eval"]``); the record is the whole run's either way."""
-        best = self.run_dir / f"{BEST_STEM}.json"
-        if self.cfg.run.keep_best and self.best_eval is not None and best.exists():
-            meta = json.loads(best.read_text())
-            atomic_write_bytes(self.run_dir / "policy.safetensors", (self.run_dir / meta["weights"]).read_bytes())
-            meta["weights"] = "policy.safetensors"
-            meta["training"] = {**record, "kept_eval": self.best_eval}
-            atomic_write_bytes(self.run_dir / "policy.json", (json.dumps(meta, indent=2) + "\n").encode())
+        if self.cfg.run.keep_best and self.best_eval is not None:
+            write_kept_policy(self.run_dir, self.run_dir / "policy.json", record, self.best_eval)
             return
         save_policy(self.agent, self.run_dir, env_id=self.cfg.run.env_id, env_kwargs=self.cfg.env_kwargs,
                     action_low=self.scaler.low, action_high=self.scaler.high, training=record)
@@ -497,4 +513,4 @@ def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
 
 __all__ = ["BEST_STEM", "CHECKPOINT_FORMAT", "RUN_OUTPUTS", "Checkpoint", "MetricsLog", "RunBase", "check_new_run_dir",
            "checkpoint_config", "choose_num_threads", "configure_torch", "load_checkpoint", "machine_description",
-           "resolve_device", "segment_seed", "training_record", "write_checkpoint"]
+           "resolve_device", "segment_seed", "training_record", "write_checkpoint", "write_kept_policy"]

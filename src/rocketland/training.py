@@ -36,6 +36,7 @@ from rocketland.runs import (
     machine_description,
     training_record,
     write_checkpoint,
+    write_kept_policy,
 )
 
 
@@ -71,7 +72,8 @@ def warm_start(agent: OffPolicyAgent, path: str | Path, cfg: TrainConfig) -> dic
 
 def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     """Write the policy of ``run_dir``'s latest checkpoint to ``out`` (``NAME.json`` +
-    ``NAME.safetensors``, with the training record), plus ``NAME_progress.csv``: one row per
+    ``NAME.safetensors``, with the training record; with ``run.keep_best`` the networks it
+    kept), plus ``NAME_progress.csv``: one row per
     finished training episode up to that checkpoint (for Fig. 3). Works on a running run:
     it reads only the verified checkpoint and the metrics rows it covers."""
     run_dir, out = Path(run_dir), Path(out)
@@ -113,6 +115,8 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
         log_name = f"{out.stem}_progress.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out.parent / log_name, ("\n".join(lines) + "\n").encode())
+    if cfg.run.keep_best and state.get("best_eval") is not None:
+        return write_kept_policy(run_dir, out, record, state["best_eval"])
     return save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
                        action_low=low, action_high=high, training=record, stem=out.stem)
 
