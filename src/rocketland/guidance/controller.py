@@ -63,10 +63,13 @@ class ControllerSettings:
     tf_margin_s: float = setting(0.5, "s, landing epoch set this much later than the free-final-time "
                                  "optimum at reset", lo=0.0, hi=30.0)
     tf_extensions_s: tuple[float, ...] = setting(
-        (0.5, 1.0, 2.0, 4.0), "s, time-to-go increments tried, in order, when the previous edge is no "
-        "longer feasible", lo=0.0, hi=60.0, lo_open=True)
-    edge_search_step_s: float = setting(1.0, "s, step of the downward walk from the previous edge to an "
-                                        "infeasible time-to-go", lo=0.0, hi=math.inf, lo_open=True)
+        (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 4.0), "s, offsets from the predicted edge tried in order, "
+        "upwards when the prediction is infeasible, downwards (then on by the last offset) when "
+        "it is feasible, until the edge is bracketed. The prediction (the previous edge moved "
+        "as it moved at the last re-plan) is within 0.05 s on most re-plans, so small first "
+        "offsets bracket it in one or two solves (3.1 solves per re-plan against 6.1 for "
+        "(0.5, 1, 2, 4) and a 1 s downward walk from the unshifted guess; docs/guidance.md)",
+        lo=0.0, hi=60.0, lo_open=True)
     edge_tolerance_s: float = setting(0.05, "s, bisection tolerance on the feasibility edge at each "
                                       "re-solve", lo=0.0, hi=math.inf, lo_open=True)
     thrust_reserve: float = setting(0.05, "planner's Tmax = (1 - reserve) Tmax: authority kept for "
@@ -293,6 +296,7 @@ class GfoldController:
         self.last_status = "not_started"
         # (time, constraint tier or -1 for none, time-to-go, status) of each re-plan
         self.replan_log: list[tuple[float, int, float, str]] = []
+        self._edge_drift = 0.0  # edge minus its guess at the last re-plan (s)
         if initial_state is None:
             return
         r, v, m = _translational(initial_state)
@@ -389,42 +393,47 @@ class GfoldController:
         return sol
 
     def _find_edge(self, r, v, m, guess: float, cap) -> tuple[float | None, Solution]:
-        """Shortest feasible time-to-go, searched around ``guess`` to ``edge_tolerance_s``.
-
-        Returns (edge, its solution) or (None, the last failed solution)."""
+        """Shortest feasible time-to-go to ``edge_tolerance_s``, searched from ``guess`` moved
+        by the edge's drift at the last re-plan (the edge moves smoothly: drag and the
+        tracking error shift it a little each second). Returns (edge, its solution) or
+        (None, the last failed solution)."""
         s = self.settings
-        guess = max(guess, s.terminal_time_s)
+        start = max(guess + self._edge_drift, s.terminal_time_s)
         low = high = None
-        sol = self._solve(r, v, m, guess, cap)
+        sol = self._solve(r, v, m, start, cap)
         if sol.feasible:
-            high, high_sol = guess, sol
-            candidate = guess - s.edge_search_step_s
-            while candidate > 0.0:  # walk down to an infeasible time
+            high, high_sol = start, sol
+            offsets = iter(s.tf_extensions_s)
+            step = 0.0
+            while low is None:  # walk down to an infeasible time (or to zero)
+                step = next(offsets, None) or step + s.tf_extensions_s[-1]
+                candidate = start - step
+                if candidate <= 0.0:
+                    low = 0.0
+                    break
                 trial = self._solve(r, v, m, candidate, cap)
                 if not trial.feasible:
                     low = candidate
                     break
                 high, high_sol = candidate, trial
-                candidate -= s.edge_search_step_s
-            if low is None:
-                low = 0.0
         else:
-            low = guess
+            low = start
             for extension in s.tf_extensions_s:  # walk up to a feasible time
-                trial = self._solve(r, v, m, guess + extension, cap)
+                trial = self._solve(r, v, m, start + extension, cap)
                 if trial.feasible:
-                    high, high_sol = guess + extension, trial
+                    high, high_sol = start + extension, trial
                     break
-                low, sol = guess + extension, trial
+                low, sol = start + extension, trial
             if high is None:
                 return None, sol
-        while high - low > s.edge_tolerance_s:
+        while high - low > s.edge_tolerance_s + 1e-9:
             mid = 0.5 * (low + high)
             trial = self._solve(r, v, m, mid, cap)
             if trial.feasible:
                 high, high_sol = mid, trial
             else:
                 low = mid
+        self._edge_drift = high - guess
         return high, high_sol
 
     @property

@@ -25,8 +25,8 @@ Discretisation: N intervals of dt = tf/N, u and sigma first-order hold (linear b
 which integrates the linear dynamics exactly; constraints are enforced at the N+1 nodes.
 
 Free final time: the fuel as a function of tf is unimodal on the feasible set (Blackmore et al.
-2010), so the minimum feasible tf is found by bisection on feasibility and the best tf by golden
-section on the fuel in [tf_min, tf_min + span].
+2010), so the minimum feasible tf is found by bisection on feasibility and the best tf by
+Brent's method on the fuel, in a bracket grown upwards from tf_min.
 
 Speed: one cvxpy problem per node count, built once with Parameters only entering in DPP form
 (dt, dt^2, g dt, g dt^2/2, e^{z0}/rho are their own Parameters, never products of two), so a
@@ -54,7 +54,6 @@ SOLVER = cp.CLARABEL
 # errors, "almost infeasible", the cap itself: ~5 % of the programs) ran 30-200 iterations to
 # end not feasible all the same, as they still do at 60. Every plan and optimum is unchanged.
 SOLVER_OPTIONS: dict[str, Any] = {"max_iter": 60}
-GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # 0.618..., golden-section shrink factor
 NO_SPEED_CAP = 1e4  # m/s, "no cap" value of the horizontal speed bound
 # scaling of the program's variables (time unit LENGTH_UNIT / SPEED_UNIT = 10 s)
 LENGTH_UNIT = 1000.0  # m
@@ -457,7 +456,8 @@ def solve_fuel_optimal(r0, v0, m0: float, config: GuidanceConfig | None = None,
     """Fuel-optimal descent with free final time.
 
     Finds the shortest feasible tf (geometric scan, then bisection on feasibility), then the
-    fuel-minimising tf by golden section on [tf_min, tf_min + span]. Returns the best solution
+    fuel-minimising tf by Brent's method in a bracket grown from tf_min by doubling steps until
+    the fuel rises. Returns the best solution
     (``solves`` counts the convex programs; ``solve_time_s`` is their total wall time). When no
     tf up to burn-out / ``max_final_time_s`` is feasible, the status is "infeasible".
     """
@@ -519,22 +519,21 @@ def solve_fuel_optimal(r0, v0, m0: float, config: GuidanceConfig | None = None,
             tf_low = mid
     tf_min = tf_high
 
-    # 2. golden section on the fuel over [tf_min, tf_min + span]
-    span = min(max(10.0, 0.5 * tf_min), tf_cap - tf_min)
-    a, b = tf_min, tf_min + span
-    if span > tol:
-        c = b - GOLDEN * (b - a)
-        d = a + GOLDEN * (b - a)
-        fc, fd = fuel(c), fuel(d)
-        while b - a > tol:
-            if fc <= fd:
-                b, d, fd = d, c, fc
-                c = b - GOLDEN * (b - a)
-                fc = fuel(c)
-            else:
-                a, c, fc = c, d, fd
-                d = a + GOLDEN * (b - a)
-                fd = fuel(d)
+    # 2. the fuel's minimum: on Table-2 starts it lies a few hundredths of a second above the
+    # edge (the fuel falls steeply there, then rises ~70 kg/s), so a bracket grows from tf_min
+    # by doubling steps until the fuel rises (unimodal: the minimum is then inside the last
+    # three points), and Brent's method (golden section with parabolic steps) closes it to tol
+    times, fuels = [tf_min], [fuel(tf_min)]
+    step = 2.0 * tol
+    while times[-1] < tf_cap - 1e-9 and (len(fuels) < 2 or fuels[-1] <= fuels[-2]):
+        times.append(min(times[-1] + step, tf_cap))
+        fuels.append(fuel(times[-1]))
+        step *= 2.0
+    a, b = times[max(len(times) - 3, 0)], times[-1]
+    if b - a > tol:
+        from scipy.optimize import minimize_scalar
+
+        minimize_scalar(fuel, bounds=(a, b), method="bounded", options={"xatol": tol})
     solved = [s for s in cache.values() if s.status == cp.OPTIMAL] or [
         s for s in cache.values() if s.feasible]
     best = min(solved, key=lambda s: s.propellant_kg)
