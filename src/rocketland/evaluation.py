@@ -26,6 +26,7 @@ import numpy as np
 
 from rocketland.envs import ENV_ID, TERM_NAMES, LandingConfig, LandingTask, RewardParams
 from rocketland.envs.reward import FIELD_SHAPE
+from rocketland.rollout import fly_first_episodes
 
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
 REWARD_TERMS = TERM_NAMES  # the paper's six, then the training terms (off by default)
@@ -317,8 +318,10 @@ class Episode:
 
 def run_episode(controller: Controller, case: dict | None, env: gym.Env | None = None,
                 seed: int | None = None, on_step: Any = None) -> Episode:
-    """Fly one case to its end (touchdown, failure or the time limit): the one episode loop
-    of the evaluation, the guidance benchmark and imitation's labelled flights.
+    """Fly one case to its end (touchdown, failure or the time limit): the one single-env
+    episode loop, of the evaluation, the guidance benchmark and imitation's labelled flights
+    (its vector-env twin, for a policy's cases at once and the periodic evaluation during
+    training, is :func:`rocketland.rollout.fly_first_episodes`).
 
     ``case = None`` lets the env draw the start from ``seed`` (its own start distribution);
     ``on_step(obs, action, reward, next_obs, terminated, truncated, info)``, when given, sees
@@ -439,7 +442,6 @@ def fly_batched(controller: PolicyController, cases: list[dict], progress: Any =
     starts = np.stack([task.state_from_dict(case) for case in cases])
     venv = _case_vector_env_class()(starts, seeds, config=config)
     n = len(cases)
-    obs, _ = venv.reset()
     flat0 = _flat_states(starts)
     times = [[0.0] for _ in range(n)]
     states = [[flat0[i]] for i in range(n)]
@@ -447,11 +449,9 @@ def fly_batched(controller: PolicyController, cases: list[dict], progress: Any =
     sums = {k: np.zeros(n) for k in REWARD_TERMS}
     totals = np.zeros(n)
     steps = np.zeros(n, dtype=np.int64)
-    active = np.ones(n, dtype=bool)
     records: list[dict | None] = [None] * n
-    while np.any(active):
-        action = np.asarray(controller.act_batch(obs), dtype=np.float64)
-        obs, reward, terminated, truncated, info = venv.step(action)
+
+    def record(action, reward, terminated, truncated, info, active):
         done = terminated | truncated
         current = venv.states
         current[done] = venv.final_states[done]
@@ -468,7 +468,6 @@ def fly_batched(controller: PolicyController, cases: list[dict], progress: Any =
             actions[i].append(clipped[i])
             if not done[i]:
                 continue
-            active[i] = False
             if terminated[i]:
                 success, success_5m, reason = info["success"][i], info["success_5m"][i], info["end_reason"][i]
             else:
@@ -478,6 +477,8 @@ def fly_batched(controller: PolicyController, cases: list[dict], progress: Any =
                                          {k: float(sums[k][i]) for k in REWARD_TERMS})
             if progress is not None:
                 progress.update()
+
+    fly_first_episodes(lambda obs: np.asarray(controller.act_batch(obs), dtype=np.float64), venv, record)
     return [Episode(records[i], {"time": np.asarray(times[i]), "state": np.asarray(states[i]),
                                  "action": np.asarray(actions[i]).reshape(-1, 3)}) for i in range(n)]
 

@@ -7,6 +7,7 @@ Both :mod:`rocketland.training` (and :mod:`rocketland.ppo_training`) and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -66,26 +67,43 @@ class ActionScaler:
         return (self.low + (action + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
 
 
+def fly_first_episodes(act: Callable[[np.ndarray], np.ndarray], env: gym.vector.VectorEnv,
+                       on_step: Callable[..., None], **reset_kwargs: Any) -> None:
+    """The vector episode loop: every sub-env flies one episode from ``env.reset(**reset_kwargs)``
+    to its first end (termination or truncation), one ``act(obs)`` for all sub-envs a step.
+
+    ``on_step(action, reward, terminated, truncated, infos, running)`` sees every step;
+    ``running`` marks the sub-envs whose first episode had not ended before it (the others
+    have auto-reset and fly on unrecorded until the last one ends). The periodic evaluation
+    during training and :func:`rocketland.evaluation.fly_batched` are hooks on it.
+    """
+    obs, _ = env.reset(**reset_kwargs)
+    done = np.zeros(env.num_envs, dtype=bool)
+    while not done.all():
+        action = act(obs)
+        obs, reward, terminated, truncated, infos = env.step(action)
+        running = ~done
+        on_step(action, reward, terminated, truncated, infos, running)
+        done |= running & (terminated | truncated)
+
+
 def evaluate(agent: Actor, env: gym.vector.VectorEnv, scaler: ActionScaler,
              seed: int) -> dict[str, float]:
     """One deterministic episode per sub-env, sub-env i reset with ``seed + i``."""
     n = env.num_envs
-    obs, _ = env.reset(seed=seed)
     returns = np.zeros(n)
     lengths = np.zeros(n, dtype=np.int64)
-    done = np.zeros(n, dtype=bool)
     successes: list[bool] = []
-    while not done.all():
-        action = agent.act(obs)
-        obs, reward, terminated, truncated, infos = env.step(scaler.to_env(action))
-        running = ~done
+
+    def record(action, reward, terminated, truncated, infos, running):
         returns[running] += reward[running]
         lengths[running] += 1
         for i in np.flatnonzero(running & (terminated | truncated)):
-            done[i] = True
             success = episode_success(infos, i)
             if success is not None:
                 successes.append(success)
+
+    fly_first_episodes(lambda obs: scaler.to_env(agent.act(obs)), env, record, seed=seed)
     out = {"eval/episodic_return": float(returns.mean()),
            "eval/episodic_return_std": float(returns.std()),
            "eval/episodic_length": float(lengths.mean())}
@@ -94,4 +112,5 @@ def evaluate(agent: Actor, env: gym.vector.VectorEnv, scaler: ActionScaler,
     return out
 
 
-__all__ = ["ActionScaler", "Actor", "episode_success", "evaluate", "evaluation_env_kwargs", "make_vector_env"]
+__all__ = ["ActionScaler", "Actor", "episode_success", "evaluate", "evaluation_env_kwargs", "fly_first_episodes",
+           "make_vector_env"]
