@@ -13,7 +13,8 @@ Run: ``.venv/bin/python benchmarks/env_throughput.py`` (``--skip-ppo`` for the e
    ``gym.make`` envs. The settings (64x64 MLP, 32 steps per env per rollout, one minibatch of
    8192, one epoch) keep the gradient steps a small share, so the table shows the env side;
    with SB3's defaults (10 epochs of minibatches of 64) the gradient steps dominate both.
-   Target: >= 10x.
+   Target: >= 10x. A third row runs the same PPO over a VecEnv that costs nothing: SB3's own
+   per-step work alone, so its ratio is the ceiling of any adapter's.
 """
 
 from __future__ import annotations
@@ -72,6 +73,48 @@ def ppo_rate(env, total: int) -> float:
     return total / (time.perf_counter() - start)
 
 
+def free_vec_env(num_envs: int):
+    """A VecEnv whose step costs nothing (fixed observations, zero reward, no episode ends):
+    SB3 PPO over it runs at the ceiling of any env, so ceiling / DummyVecEnv bounds the ratio
+    an adapter can show."""
+    from stable_baselines3.common.vec_env import VecEnv
+
+    template = gym.make(ENV_ID)
+
+    class FreeVecEnv(VecEnv):
+        def __init__(self):
+            super().__init__(num_envs, template.observation_space, template.action_space)
+            self._obs = np.zeros((num_envs, *template.observation_space.shape), dtype=np.float32)
+            self._reward = np.zeros(num_envs, dtype=np.float32)
+            self._dones = np.zeros(num_envs, dtype=bool)
+
+        def reset(self):
+            return self._obs.copy()
+
+        def step_async(self, actions):
+            pass
+
+        def step_wait(self):
+            return self._obs.copy(), self._reward.copy(), self._dones.copy(), [{} for _ in range(num_envs)]
+
+        def close(self):
+            pass
+
+        def get_attr(self, attr_name, indices=None):
+            return [None] * num_envs
+
+        def set_attr(self, attr_name, value, indices=None):
+            pass
+
+        def env_method(self, method_name, *args, indices=None, **kwargs):
+            return [None] * num_envs
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * num_envs
+
+    return FreeVecEnv()
+
+
 def ppo_table() -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -83,14 +126,22 @@ def ppo_table() -> None:
     print(f"{'SB3 PPO learn(), 256 envs':<30} {'steps/s':>10} {'ratio':>7}")
     print(f"{'RocketLandingSB3VecEnv':<30} {adapter:>10,.0f} {adapter / dummy:>6.1f}x")
     print(f"{'DummyVecEnv of gym.make envs':<30} {dummy:>10,.0f} {1.0:>6.1f}x")
-    print("target: >= 10x")
+    ceiling = ppo_rate(free_vec_env(256), total)
+    print(f"{'a VecEnv that costs nothing':<30} {ceiling:>10,.0f} {ceiling / dummy:>6.1f}x")
+    print("target: >= 10x (the last row: SB3 PPO's own work alone, the most any adapter can show)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--skip-ppo", action="store_true")
+    parser.add_argument("--torch-threads", type=int, default=1,
+                        help="torch threads for SB3's PPO (default 1: at a 64x64 MLP and 256 rows a "
+                             "second thread costs more than it gains, 2.2x slower SB3 steps under load)")
     args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.torch_threads)
 
     ours = single_rate(gym.make(ENV_ID), args.seconds)
     pendulum = single_rate(gym.make("Pendulum-v1"), args.seconds)
