@@ -387,8 +387,11 @@ def plot_learning_alone(curves: dict[str, list[Path]], path: Path, source: str =
     axes[0, 0].set_ylabel("episodic return (training reward)")
     axes[1, 0].set_ylabel("periodic evaluation, C1 (%)")
     axes[1, 0].set_ylim(-2, 102)
+    from matplotlib.ticker import EngFormatter
+
     for ax in axes.flat:
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 150k, 50M: long counts overlap
     for ax in (axes[0, 0], axes[1, 0]):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize="small")
