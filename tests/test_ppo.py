@@ -79,24 +79,6 @@ def test_ppo_loss_matches_a_hand_computation():
     assert float(info["losses/entropy"]) == pytest.approx(entropy, rel=1e-6)
 
 
-def test_target_kl_stops_the_epochs_at_the_first_minibatch_past_it():
-    """A rollout whose stored log-probabilities are far from the policy's: the first minibatch's
-    KL already exceeds a small target_kl, so exactly one Adam step runs; without the target
-    every epoch runs (update_epochs x num_minibatches steps)."""
-    gen = torch.Generator().manual_seed(0)
-    batch = {"obs": torch.randn(64, 3, generator=gen), "actions": torch.randn(64, 2, generator=gen),
-             "logp": torch.full((64,), -8.0), "advantages": torch.randn(64, generator=gen),
-             "returns": torch.randn(64, generator=gen)}
-    steps = {}
-    for target in (0.0, 1e-3):
-        agent = PPOAgent(3, 2, PPOConfig(hidden_sizes=(8,), update_epochs=3, num_minibatches=4,
-                                         target_kl=target))
-        info = agent.update(batch, np.random.default_rng(0))
-        steps[target] = info["losses/minibatch_steps"]
-        assert info["losses/approx_kl"] > 1e-3
-    assert steps == {0.0: 12.0, 1e-3: 1.0}
-
-
 def test_running_mean_std_matches_numpy():
     rms = RunningMeanStd(3)
     data = np.random.default_rng(0).normal(2.0, 3.0, (500, 3))

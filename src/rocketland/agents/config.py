@@ -155,9 +155,6 @@ class PPOConfig:
     vf_coef: float = _f(0.5, "CleanRL", lo=0.0, hi=100.0)
     ent_coef: float = _f(0.0, "CleanRL's continuous-action default", lo=0.0, hi=10.0)
     max_grad_norm: float = _f(0.5, "CleanRL", lo=0.0, hi=1e9)
-    target_kl: float = _f(0.0, "stop an update's epochs once a minibatch's approximate KL to the "
-                          "rollout's policy exceeds this (CleanRL's target_kl, checked after "
-                          "each minibatch); 0 = off, every epoch runs", lo=0.0, hi=10.0)
     log_std_init: float = _f(-0.5, "initial action std 0.61 of the [-1, 1] range", lo=-20.0, hi=2.0)
     log_std_min: float = _f(
         -2.3, "std floor 0.1: without it the std collapses to ~0.04 before the last 100 m are "

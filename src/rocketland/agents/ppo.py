@@ -173,14 +173,12 @@ class PPOAgent:
 
     def update(self, batch: dict[str, torch.Tensor], rng: np.random.Generator) -> dict[str, float]:
         """``update_epochs`` passes over the rollout in ``num_minibatches`` shuffled minibatches
-        (the permutation from ``rng``), stopped early once a minibatch's approximate KL exceeds
-        ``target_kl`` (when > 0); returns the last minibatch's diagnostics."""
+        (the permutation from ``rng``); returns the last minibatch's diagnostics."""
         cfg = self.cfg
         size = batch["obs"].shape[0]
         mb = size // cfg.num_minibatches
         info: dict[str, torch.Tensor] = {}
         kls = []
-        stopped = False
         for _ in range(cfg.update_epochs):
             perm = torch.as_tensor(rng.permutation(size), device=self.device)
             for start in range(0, mb * cfg.num_minibatches, mb):
@@ -191,15 +189,9 @@ class PPOAgent:
                 nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
                 self.optimizer.step()
                 kls.append(float(info["losses/approx_kl"]))
-                if cfg.target_kl > 0 and kls[-1] > cfg.target_kl:
-                    stopped = True
-                    break
-            if stopped:
-                break
         self.num_updates += 1
         out = {k: float(v) for k, v in info.items()}
         out["losses/approx_kl_mean"] = float(np.mean(kls))
-        out["losses/minibatch_steps"] = float(len(kls))
         out["charts/action_std"] = float(self.std().detach().mean())
         out["charts/learning_rate"] = float(self.optimizer.param_groups[0]["lr"])
         return out
