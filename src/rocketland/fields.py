@@ -5,8 +5,9 @@ fields from a TOML table, :func:`validate` checks a whole dataclass (frozen ones
 every error names the field (``section.name``) and what is allowed. :func:`field_docs` renders
 the rows of the tables in ``docs/agents.md``. Every config dataclass uses this one style (the
 agents, the training run, the task, its disturbances, the physics, the guidance planner
-(``GuidanceConfig``) and the guidance controller); a dataclass names its TOML table (or env keyword argument) in a ``section`` class attribute. A
-check that relates two fields raises through :func:`require`, in the same form.
+(``GuidanceConfig``) and the guidance controller); a dataclass names its TOML table (or env
+keyword argument) in a ``section`` class attribute. A check that relates two fields raises
+through :func:`require`, in the same form.
 
 Settings of earlier versions are read through one mechanism, :class:`Retired`: a dataclass
 lists them in a ``retired`` class attribute, and :func:`drop_retired` (called by
