@@ -168,6 +168,26 @@ def test_n_step_target_discounts_by_gamma_to_the_steps():
     assert torch.equal(y[[0, 3]], one_step[[0, 3]])
 
 
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sd3"])
+def test_reward_scale_scales_the_reward_in_the_target_only(algo):
+    """y = s r + gamma (1 - d) Q'(s', a'): the same networks and noise, the reward times s."""
+    rng = np.random.default_rng(1)
+    batch = {"obs": rng.normal(size=(5, OBS)).astype(np.float32),
+             "actions": rng.uniform(-1, 1, (5, ACT)).astype(np.float32),
+             "rewards": rng.normal(50.0, 30.0, 5).astype(np.float32),
+             "next_obs": rng.normal(size=(5, OBS)).astype(np.float32),
+             "terminated": np.array([0, 1, 0, 0, 1], np.float32)}
+    targets = {}
+    for scale in (1.0, 0.1):
+        agent = make_agent(OBS, ACT, AgentConfig(algo=algo, hidden_sizes=(8, 8), reward_scale=scale,
+                                                 num_noise_samples=3), seed=0)
+        targets[scale] = agent.target_values(agent.batch_to_tensors(batch))
+    bootstrap = targets[1.0] - torch.as_tensor(batch["rewards"])
+    expected = 0.1 * torch.as_tensor(batch["rewards"]) + bootstrap
+    assert torch.allclose(targets[0.1], expected, atol=1e-5)
+    assert torch.equal(bootstrap[..., [1, 4]], torch.zeros_like(bootstrap[..., [1, 4]]))  # terminated
+
+
 def test_buffer_wraps_and_roundtrips_arrays():
     buf = ReplayBuffer(OBS, ACT, capacity=4)
     for i in range(6):

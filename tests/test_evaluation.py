@@ -252,3 +252,13 @@ def test_a_field_policy_is_evaluated_with_the_field_it_was_trained_on(tmp_path):
     # the score: every reward weight is the paper's
     for key in ("tracking", "tracking_reward", "attitude_tilt", "attitude_rate", "success", "fail", "fuel"):
         assert getattr(judged.config.reward, key) == getattr(paper.config.reward, key)
+
+
+def test_evaluate_help_names_every_controller(capsys):
+    from rocketland.evaluation import CONTROLLERS
+
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--help"])
+    text = "".join(capsys.readouterr().out.split())  # argparse may wrap a line at a hyphen
+    for name in CONTROLLERS:
+        assert name in text, name

@@ -118,6 +118,12 @@ class AgentConfig:
         "the policy file's networks; off = the networks see the env's observations as they are "
         "(the shipped recipes)")
 
+    reward_scale: float = _f(
+        1.0, "rewards x this before the critics see them (PPOConfig.reward_scale; FastTD3 "
+        "scales rewards too): the landing task's returns of several hundred become tens, "
+        "the size of targets a critic at Adam's step sizes fits. SD3's beta acts on the "
+        "scaled values. 1 = the rewards as the env gives them (the paper)", lo=1e-6, hi=1e6)
+
     @property
     def actor_widths(self) -> tuple[int, ...]:
         """The actors' hidden widths (``actor_hidden_sizes``, else ``hidden_sizes``)."""

@@ -125,8 +125,11 @@ class OffPolicyAgent:
             self.obs_rms.update(torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device))
 
     def batch_to_tensors(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-        """A replay batch as tensors on the agent's device, observations normalised."""
+        """A replay batch as tensors on the agent's device, observations normalised and
+        rewards scaled by ``agent.reward_scale``."""
         out = {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
+        if "rewards" in out and self.cfg.reward_scale != 1.0:
+            out["rewards"] = out["rewards"] * self.cfg.reward_scale
         for key in ("obs", "next_obs"):
             if key in out:
                 out[key] = self.normalize(out[key])
