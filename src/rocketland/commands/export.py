@@ -35,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--run-dir", metavar="DIR", help="training run directory (its latest checkpoint)")
     source.add_argument("--policy", metavar="PATH",
-                        help="a policy.json (or its run directory) or a shipped policy name (sd3, td3, ddpg, ...)")
+                        help="a policy.json (or its run directory) or a shipped policy name (ppo, sd3-dagger, ...)")
     p.add_argument("--out", required=True, metavar="FILE", help="file to write: FILE.json or FILE.onnx")
     p.add_argument("--format", choices=FORMATS, default=None,
                    help="safetensors or onnx (default: from the suffix of --out)")
