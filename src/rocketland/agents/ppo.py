@@ -1,8 +1,9 @@
 """PPO (Schulman et al. 2017) for many parallel envs, read top to bottom like CleanRL's
 ``ppo_continuous_action.py``: a Gaussian actor with a state-independent log std, a separate
-value network, GAE (Schulman et al. 2016), the clipped surrogate and clipped value loss,
-advantage normalisation per minibatch, running observation normalisation, and a learning rate
-that decays linearly or adapts to the measured KL.
+value network, GAE (Schulman et al. 2016), the clipped surrogate, an unclipped value loss
+(Andrychowicz et al. 2021 found clipping it no help), advantage normalisation per minibatch,
+running observation normalisation, and a learning rate that decays linearly (or stays
+constant).
 
 The pieces the training loop needs: :class:`PPOConfig` (every hyperparameter with the reason
 for its default), :class:`RunningMeanStd`, :class:`PPOAgent` (networks, optimiser, ``act``,
