@@ -13,6 +13,9 @@ $(STAMP): pyproject.toml
 	# (pyproject.toml asks for torch>=2.4,<3; a bare range would pull a multi-GB CUDA build).
 	$(BIN)/python -m pip install --quiet "torch==2.13.0"
 	$(BIN)/python -m pip install --quiet -e ".[dev,sweep]"
+	# compile the Numba kernels into their on-disk cache once, here, not in every process of
+	# the first evaluation (src/rocketland/warmup.py)
+	$(BIN)/python -m rocketland.warmup
 	touch $(STAMP)
 
 run: $(STAMP)
