@@ -254,11 +254,14 @@ def test_a_field_policy_is_evaluated_with_the_field_it_was_trained_on(tmp_path):
         assert getattr(judged.config.reward, key) == getattr(paper.config.reward, key)
 
 
-def test_evaluate_help_names_every_controller(capsys):
+@pytest.mark.parametrize("command", ["evaluate", "replay"])
+def test_help_names_every_controller(capsys, command):
+    """The CLI builds its parsers without importing the evaluation (fast --help), so the
+    names are written out in the help text; this keeps them in step with CONTROLLERS."""
     from rocketland.evaluation import CONTROLLERS
 
     with pytest.raises(SystemExit):
-        main(["evaluate", "--help"])
+        main([command, "--help"])
     text = "".join(capsys.readouterr().out.split())  # argparse may wrap a line at a hyphen
     for name in CONTROLLERS:
         assert name in text, name

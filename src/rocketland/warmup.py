@@ -16,15 +16,13 @@ import time
 
 def warm_up() -> float:
     """Fly one case through the single env and the vector env; returns the seconds taken."""
-    import gymnasium as gym
-
     from rocketland import evaluation
 
     start = time.perf_counter()
     cases = evaluation.evaluation_cases(1, 0)
     controller = evaluation.make_controller("ppo")
-    evaluation.run_episode(controller, cases[0], gym.make(evaluation.ENV_ID, **controller.env_kwargs), 0)
-    evaluation.fly_batched(controller, cases)
+    evaluation.run_episode(controller, cases[0], seed=0)  # the single env
+    evaluation.fly_batched(controller, cases)  # the vector env
     return time.perf_counter() - start
 
 
