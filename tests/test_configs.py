@@ -67,3 +67,16 @@ def test_the_parallel_off_policy_recipes_learn_ppos_task():
     ppo = load_config(root / "ppo_rocket.toml").env_kwargs
     for name in ("sd3_rocket.toml", "td3_rocket.toml", "ddpg_rocket.toml"):
         assert load_config(root / name).env_kwargs == ppo, name
+
+
+def test_every_agent_setting_has_a_row_in_docs_agents_md():
+    """docs/agents.md's tables name every [agent] setting, so none is undocumented."""
+    import dataclasses
+    from pathlib import Path
+
+    from rocketland.agents.config import AgentConfig, PPOConfig
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "agents.md").read_text()
+    missing = [f"{cls.__name__}.{f.name}" for cls in (AgentConfig, PPOConfig)
+               for f in dataclasses.fields(cls) if "reason" in f.metadata and f"| `{f.name}` |" not in doc]
+    assert not missing

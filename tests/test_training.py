@@ -255,18 +255,21 @@ def test_warm_start_begins_from_the_policy_file_and_records_it(tmp_path):
                 progress=False, tensorboard=False)
 
 
-@pytest.mark.parametrize("n_step", [1, 3])
-def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_step):
+@pytest.mark.parametrize(("n_step", "noise_max"), [(1, 0.0), (3, 0.4)])
+def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_step, noise_max):
     """The parallel recipe's machinery: many rocket envs, running observation statistics,
-    a fractional update ratio (2 updates per vector step), n-step returns, a crash and a
-    resume: the resumed run equals the uninterrupted one (weights, statistics, curve, policy)."""
+    a fractional update ratio (2 updates per vector step), n-step returns, FastTD3's mixed
+    exploration noise, a crash and a resume: the resumed run equals the uninterrupted one
+    (weights, statistics, curve, policy)."""
     pytest.importorskip("numba")
 
     def cfg():
         return config_from_dict({"agent": {"hidden_sizes": [16, 16], "batch_size": 128,
                                            "num_noise_samples": 2, "learning_starts": 256,
                                            "updates_per_step": 2 / 64, "obs_normalization": True,
-                                           "buffer_size": 4096, "tau": 0.1, "n_step": n_step},
+                                           "buffer_size": 4096, "tau": 0.1, "n_step": n_step,
+                                           "exploration_noise": 0.01,
+                                           "exploration_noise_max": noise_max},
                                  "run": {"total_steps": 64 * 24, "num_envs": 64, "eval_every": 0,
                                          "eval_episodes": 2, "checkpoint_every": 64 * 10,
                                          "log_every": 64 * 4, "num_threads": 1, "device": "cpu",
@@ -285,3 +288,32 @@ def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_st
     assert "actor1.obs_norm.mean" in load_file(str(full / "policy.safetensors"))  # baked in
     obs = np.random.default_rng(0).normal(size=(5, policy.obs_dim)).astype(np.float32)
     np.testing.assert_array_equal(load_policy(cut)(obs), policy(obs))
+
+
+def test_mixed_exploration_noise_draws_one_std_per_env_and_episode(tmp_path):
+    """FastTD3's mixed noise: each env explores with its own std from [exploration_noise,
+    exploration_noise_max], redrawn when its episode ends; the agent adds noise row by row
+    (a row of std 0 acts greedily)."""
+    cfg = small_config("td3", num_envs=8)
+    cfg.agent.exploration_noise, cfg.agent.exploration_noise_max = 0.05, 0.4
+    trainer = Trainer(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    obs = trainer._start_segment()
+    std = trainer.noise_std.copy()
+    assert std.shape == (8,) and np.all((std >= 0.05) & (std <= 0.4)) and np.ptp(std) > 0.05
+    trainer._finish_episode(3, {})
+    changed = trainer.noise_std != std
+    assert changed[3] and not np.any(np.delete(changed, 3))
+    rows = np.array([0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.5, 0.5])
+    greedy = trainer.agent.act(obs)
+    noisy = trainer.agent.act(obs, np.random.default_rng(0), rows)
+    assert np.array_equal(noisy[rows == 0], greedy[rows == 0])
+    assert np.all(np.abs(noisy[rows > 0] - greedy[rows > 0]).max(axis=1) > 0)
+    fixed = small_config("td3", num_envs=8)
+    fixed_trainer = Trainer(fixed, tmp_path / "fixed", progress=False, tensorboard=False)
+    fixed_trainer._start_segment()
+    assert fixed_trainer.noise_std is None  # off by default: every env uses exploration_noise
+
+
+def test_mixed_exploration_noise_below_the_fixed_std_is_refused():
+    with pytest.raises(ValueError, match="exploration_noise_max"):
+        config_from_dict({"agent": {"exploration_noise": 0.1, "exploration_noise_max": 0.05}}, "td3")

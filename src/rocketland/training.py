@@ -177,6 +177,23 @@ class Trainer(RunBase):
         return write_checkpoint(self.run_dir, self.global_step, tensors, state, arrays)
 
     # --- the loop --------------------------------------------------------------------------
+    def _draw_noise_std(self, n: int) -> np.ndarray | None:
+        """Exploration std of ``n`` starting episodes: FastTD3's mixed noise (uniform in
+        [exploration_noise, exploration_noise_max]) when the max is set, else None (the
+        agent's fixed exploration_noise)."""
+        lo, hi = self.cfg.agent.exploration_noise, self.cfg.agent.exploration_noise_max
+        return self.rng.uniform(lo, hi, n) if hi > 0 else None
+
+    def _start_segment(self) -> np.ndarray:
+        obs = super()._start_segment()
+        self.noise_std = self._draw_noise_std(self.cfg.run.num_envs)
+        return obs
+
+    def _finish_episode(self, i: int, infos: dict[str, Any]) -> None:
+        super()._finish_episode(i, infos)
+        if self.noise_std is not None:  # the env's next episode draws its own std
+            self.noise_std[i] = self._draw_noise_std(1)[0]
+
     def _run_eval(self) -> None:
         if self.last_eval_step == self.global_step:
             return  # logged before the checkpoint this run resumed from: one row per evaluation
@@ -214,7 +231,7 @@ class Trainer(RunBase):
             if self.global_step < agent_cfg.learning_starts:
                 action = self.rng.uniform(-1.0, 1.0, (n, self.act_dim)).astype(np.float32)
             else:
-                action = self.agent.act(obs, self.rng)
+                action = self.agent.act(obs, self.rng, self.noise_std)
             next_obs, reward, terminated, truncated, infos = self.envs.step(
                 self.scaler.to_env(action))
             # 2. store (the buffer module handles final_obs, terminated-vs-truncated and

@@ -76,7 +76,14 @@ class AgentConfig:
         lo=1, hi=4096)
     tau: float = _f(0.005, "Polyak rate of TD3, SD3 and SB3", lo=0.0, hi=1.0)
     exploration_noise: float = _f(
-        0.1, "Gaussian action noise std of TD3/SD3 (10% of the [-1, 1] range)", lo=0.0, hi=10.0)
+        0.1, "Gaussian action noise std of TD3/SD3 (10% of the [-1, 1] range); with "
+        "exploration_noise_max > 0, the lowest std an env may draw", lo=0.0, hi=10.0)
+    exploration_noise_max: float = _f(
+        0.0, "0 = off: every env explores with exploration_noise. > 0: FastTD3's mixed noise "
+        "(Seo et al. 2025): each env draws its own std uniformly in [exploration_noise, "
+        "exploration_noise_max] at each episode start, so one batch holds near-greedy "
+        "episodes beside widely exploring ones; FastTD3 draws in [0.001, 0.4]",
+        lo=0.0, hi=10.0)
     learning_starts: int = _f(
         10_000, "uniform-random warm-up steps before learning, as in TD3/SD3 code",
         lo=0, hi=100_000_000)
@@ -214,6 +221,9 @@ def agent_config(values: dict[str, Any], algo: str | None = None,
         apply_values("agent", agent, values)
     agent.algo = algo
     validate(agent)
+    if algo != "ppo" and 0.0 < agent.exploration_noise_max < agent.exploration_noise:
+        raise ValueError(f"agent.exploration_noise_max = {agent.exploration_noise_max} must be 0 (off) "
+                         f"or at least agent.exploration_noise = {agent.exploration_noise}")
     return agent
 
 

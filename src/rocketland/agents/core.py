@@ -153,13 +153,17 @@ class OffPolicyAgent:
         """Deterministic actions for a batch of (normalised) observations (in [-1, 1])."""
         return self.actors[0](obs)
 
-    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None,
+            noise_std: np.ndarray | float | None = None) -> np.ndarray:
         """Actions for raw ``obs`` [N, obs_dim]; with ``rng``, plus clipped Gaussian
-        exploration."""
+        exploration of std ``noise_std`` (one per row, [N], for FastTD3's mixed noise; default
+        ``exploration_noise``)."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
         action = self.act_tensor(self.normalize(obs_t)).cpu().numpy()
-        if rng is not None and self.cfg.exploration_noise > 0:
-            action = action + rng.normal(0.0, self.cfg.exploration_noise, size=action.shape)
+        std = self.cfg.exploration_noise if noise_std is None else np.asarray(noise_std, dtype=np.float64)
+        if rng is not None and np.any(std > 0):
+            std = std[:, None] if np.ndim(std) == 1 else std
+            action = action + rng.normal(0.0, 1.0, size=action.shape) * std
             action = np.clip(action, -1.0, 1.0)
         return action.astype(np.float32)
 
