@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rocketland.agents import AgentConfig, ReplayBuffer, load_policy, make_agent, preset, save_policy, softmax_operator
-from rocketland.agents.networks import Critic
+from rocketland.agents.config import agent_config
+from rocketland.agents.networks import Critic, project_distribution
 from rocketland.agents.softmax import gaussian_log_density
 from rocketland.config import config_from_dict
 
@@ -331,6 +332,85 @@ def test_td3_update_matches_a_hand_computation():
     loss, grad = _actor_loss_and_grad(w["actor"], _np(critic), s)
     np.testing.assert_allclose(float(metrics["losses/actor_loss"]), loss, rtol=1e-5)
     np.testing.assert_allclose(agent.actor.out.bias.grad.numpy(), grad, rtol=1e-5, atol=1e-7)
+
+
+def test_distribution_projection_matches_c51_by_hand():
+    """C51's projection on three atoms [-1, 0, 1]: r = 0.5, d = 1 moves the atoms to -0.5,
+    0.5 and 1.5 (clipped to 1); each splits between its neighbours. A terminal transition
+    (d = 0) puts all mass at r."""
+    support = torch.tensor([-1.0, 0.0, 1.0])
+    probs = torch.tensor([[0.2, 0.3, 0.5], [0.2, 0.3, 0.5]])
+    out = project_distribution(probs, torch.tensor([0.5, 0.25]), torch.tensor([1.0, 0.0]), support)
+    np.testing.assert_allclose(out[0].numpy(), [0.2 * 0.5, 0.2 * 0.5 + 0.3 * 0.5, 0.3 * 0.5 + 0.5],
+                               rtol=1e-6)
+    np.testing.assert_allclose(out[1].numpy(), [0.0, 0.75, 0.25], rtol=1e-6)
+    # where nothing is clipped the mean is r + d E[z], and every row still sums to one
+    rng = np.random.default_rng(3)
+    support = torch.linspace(-10.0, 10.0, 41)
+    probs = torch.softmax(torch.as_tensor(rng.normal(size=(64, 41)), dtype=torch.float32) - 3.0
+                          * (support.abs() > 4), -1)  # mass inside [-4, 4]
+    r = torch.as_tensor(rng.uniform(-2, 2, 64), dtype=torch.float32)
+    d = torch.as_tensor(rng.uniform(0.5, 1.0, 64), dtype=torch.float32)
+    out = project_distribution(probs, r, d, support)
+    np.testing.assert_allclose(out.sum(-1).numpy(), 1.0, rtol=1e-5)
+    inside = ((r[:, None] + d[:, None] * support).abs() <= 10).all(-1)
+    np.testing.assert_allclose((out * support).sum(-1)[inside].numpy(),
+                               (r + d * (probs * support).sum(-1))[inside].numpy(), atol=1e-4)
+
+
+def test_distributional_td3_update_matches_a_hand_computation():
+    """TD3 with a C51 critic (FastTD3): the target distribution of the target critic whose
+    mean is lower, shifted by r + gamma (1 - d) z and projected; each critic's loss is the
+    cross-entropy against it; the actor ascends critic 1's mean."""
+    agent, batch, w, gen = _hand_agent("td3", target_noise=0.5, target_noise_clip=0.2,
+                                       num_atoms=5, v_min=-4.0, v_max=4.0)
+    z = np.linspace(-4.0, 4.0, 5)
+    s, a, r, s2, d = (batch[k].astype(np.float64) for k in ("obs", "actions", "rewards",
+                                                            "next_obs", "terminated"))
+
+    def logits(cw, s, a):
+        h = np.maximum(s @ cw["obs_in.weight"].T + cw["obs_in.bias"] + a @ cw["act_in.weight"].T, 0.0)
+        return h @ cw["out.weight"].T + cw["out.bias"]
+
+    def softmax(x):
+        e = np.exp(x - x.max(-1, keepdims=True))
+        return e / e.sum(-1, keepdims=True)
+
+    eps = np.clip(torch.randn((2, 1), generator=gen).double().numpy() * 0.5, -0.2, 0.2)
+    a2 = np.clip(_actor_np(w["actor_target"], s2) + eps, -1, 1)
+    p1, p2 = softmax(logits(w["critic1_target"], s2, a2)), softmax(logits(w["critic2_target"], s2, a2))
+    chosen = np.where(((p2 @ z) < (p1 @ z))[:, None], p2, p1)
+    target = np.zeros((2, 5))
+    for i in range(2):  # Bellemare et al. 2017, Algorithm 1, one atom at a time
+        for j in range(5):
+            tz = np.clip(r[i] + 0.9 * (1 - d[i]) * z[j], -4.0, 4.0)
+            b = (tz + 4.0) / 2.0
+            lo, hi = int(np.floor(b)), int(np.ceil(b))
+            if lo == hi:
+                target[i, lo] += chosen[i, j]
+            else:
+                target[i, lo] += chosen[i, j] * (hi - b)
+                target[i, hi] += chosen[i, j] * (b - lo)
+    ce = [-(target * np.log(softmax(logits(w[f"critic{k}"], s, a)))).sum(-1).mean() for k in (1, 2)]
+    q1 = softmax(logits(w["critic1"], s, a)) @ z
+    metrics = agent.update(batch)
+    np.testing.assert_allclose(float(metrics["losses/qf1_loss"]), ce[0], rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["losses/qf2_loss"]), ce[1], rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["losses/qf1_values"]), q1.mean(), rtol=1e-5)
+    # the actor's loss: -mean of critic 1's mean value after its step
+    cw = _np(agent.critics[0])
+    pi = _actor_np(w["actor"], s)
+    np.testing.assert_allclose(float(metrics["losses/actor_loss"]),
+                               -(softmax(logits(cw, s, pi)) @ z).mean(), rtol=1e-5)
+
+
+def test_distributional_critic_is_refused_for_sd3_and_an_empty_support():
+    with pytest.raises(ValueError, match="num_atoms"):
+        agent_config({"algo": "sd3", "num_atoms": 51})
+    with pytest.raises(ValueError, match="v_min"):
+        agent_config({"algo": "td3", "num_atoms": 51, "v_min": 5.0, "v_max": 5.0})
+    with pytest.raises(ValueError, match="num_atoms"):
+        make_agent(OBS, ACT, AgentConfig(algo="sd3", num_atoms=11))
 
 
 @pytest.mark.parametrize("importance_sampling", [False, True])

@@ -255,12 +255,14 @@ def test_warm_start_begins_from_the_policy_file_and_records_it(tmp_path):
                 progress=False, tensorboard=False)
 
 
-@pytest.mark.parametrize(("n_step", "noise_max"), [(1, 0.0), (3, 0.4)])
-def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_step, noise_max):
+@pytest.mark.parametrize(("algo", "n_step", "noise_max", "atoms"),
+                         [("sd3", 1, 0.0, 1), ("sd3", 3, 0.4, 1), ("td3", 1, 0.0, 21)])
+def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, algo, n_step, noise_max,
+                                                                   atoms):
     """The parallel recipe's machinery: many rocket envs, running observation statistics,
     a fractional update ratio (2 updates per vector step), n-step returns, FastTD3's mixed
-    exploration noise, a crash and a resume: the resumed run equals the uninterrupted one
-    (weights, statistics, curve, policy)."""
+    exploration noise and distributional critic, a crash and a resume: the resumed run equals
+    the uninterrupted one (weights, statistics, curve, policy)."""
     pytest.importorskip("numba")
 
     def cfg():
@@ -269,11 +271,13 @@ def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_st
                                            "updates_per_step": 2 / 64, "obs_normalization": True,
                                            "buffer_size": 4096, "tau": 0.1, "n_step": n_step,
                                            "exploration_noise": 0.01,
-                                           "exploration_noise_max": noise_max},
+                                           "exploration_noise_max": noise_max,
+                                           "num_atoms": atoms, "v_min": -20.0, "v_max": 20.0,
+                                           "policy_delay": 1},
                                  "run": {"total_steps": 64 * 24, "num_envs": 64, "eval_every": 0,
                                          "eval_episodes": 2, "checkpoint_every": 64 * 10,
                                          "log_every": 64 * 4, "num_threads": 1, "device": "cpu",
-                                         "seed": 3}}, "sd3")
+                                         "seed": 3}}, algo)
 
     full, cut = tmp_path / "full", tmp_path / "cut"
     Trainer(cfg(), full, progress=False, tensorboard=False).train()
@@ -285,7 +289,8 @@ def test_parallel_run_with_observation_statistics_resumes_exactly(tmp_path, n_st
     assert_same_weights(final_weights(cut), weights)
     assert curve(cut) == curve(full)
     policy = load_policy(full)
-    assert "actor1.obs_norm.mean" in load_file(str(full / "policy.safetensors"))  # baked in
+    actor = "actor1" if algo == "sd3" else "actor"
+    assert f"{actor}.obs_norm.mean" in load_file(str(full / "policy.safetensors"))  # baked in
     obs = np.random.default_rng(0).normal(size=(5, policy.obs_dim)).astype(np.float32)
     np.testing.assert_array_equal(load_policy(cut)(obs), policy(obs))
 

@@ -125,6 +125,17 @@ class AgentConfig:
         "the policy file's networks; off = the networks see the env's observations as they are "
         "(the shipped recipes)")
 
+    num_atoms: int = _f(
+        1, "1 = a scalar critic (DDPG, TD3, SD3 as published); > 1 = a distributional critic "
+        "(C51, Bellemare et al. 2017) over that many atoms evenly on [v_min, v_max], as FastTD3 "
+        "uses (101 atoms): it learns the return's distribution with a cross-entropy loss, and "
+        "acts and trains the actor on its mean. DDPG and TD3 only (SD3's softmax target is over "
+        "scalar values)", lo=1, hi=10_001)
+    v_min: float = _f(-100.0, "lowest atom of a distributional critic, in scaled reward units "
+                      "(reward_scale applied): below the lowest return expected", lo=-1e9, hi=1e9)
+    v_max: float = _f(100.0, "highest atom of a distributional critic, in scaled reward units: "
+                      "above the highest return expected", lo=-1e9, hi=1e9)
+
     reward_scale: float = _f(
         1.0, "rewards x this before the critics see them (PPOConfig.reward_scale; FastTD3 "
         "scales rewards too): the landing task's returns of several hundred become tens, "
@@ -221,6 +232,12 @@ def agent_config(values: dict[str, Any], algo: str | None = None,
         apply_values("agent", agent, values)
     agent.algo = algo
     validate(agent)
+    if algo != "ppo" and agent.num_atoms > 1:
+        if algo == "sd3":
+            raise ValueError("agent.num_atoms > 1 (a distributional critic) is for ddpg and td3; "
+                             "SD3's softmax target needs scalar values (num_atoms = 1)")
+        if not agent.v_min < agent.v_max:
+            raise ValueError(f"agent.v_min = {agent.v_min} must be below agent.v_max = {agent.v_max}")
     if algo != "ppo" and 0.0 < agent.exploration_noise_max < agent.exploration_noise:
         raise ValueError(f"agent.exploration_noise_max = {agent.exploration_noise_max} must be 0 (off) "
                          f"or at least agent.exploration_noise = {agent.exploration_noise}")

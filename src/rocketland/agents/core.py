@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from rocketland.agents.config import AgentConfig
-from rocketland.agents.networks import Actor, Critic, resolve_precision
+from rocketland.agents.networks import Actor, Critic, project_distribution, resolve_precision
 from rocketland.agents.softmax import gaussian_log_density, softmax_operator
 
 
@@ -61,6 +61,11 @@ class OffPolicyAgent:
         self.noise_gen = torch.Generator(device=self.device)
         self.noise_gen.manual_seed(seed + 1)
         self.num_updates = 0
+        # the atoms of a distributional critic (agent.num_atoms > 1), else None: scalar Q
+        self.support = None
+        if config.num_atoms > 1:
+            self.support = torch.linspace(config.v_min, config.v_max, config.num_atoms,
+                                          device=self.device)
         self.actors: list[Actor] = []
         self.critics: list[Critic] = []
         # the autocast dtype of every forward pass in the update (fp32 = autocast off)
@@ -78,7 +83,8 @@ class OffPolicyAgent:
         return Actor(self.obs_dim, self.act_dim, self.cfg.actor_widths).to(self.device)
 
     def _make_critic(self) -> Critic:
-        return Critic(self.obs_dim, self.act_dim, self.cfg.hidden_sizes).to(self.device)
+        return Critic(self.obs_dim, self.act_dim, self.cfg.hidden_sizes,
+                      support=self.support).to(self.device)
 
     @staticmethod
     def _target_of(net: torch.nn.Module) -> torch.nn.Module:
@@ -292,20 +298,60 @@ class TD3Agent(OffPolicyAgent):
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = _adam([p for c in self.critics for p in c.parameters()], config.critic_lr)
 
+    def _target_action(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """clip(pi'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2) from the agent's noise
+        generator (TD3's target policy smoothing; DDPG: pi'(s'))."""
+        next_action = self.actor_target(next_obs).float()
+        if self.target_noise > 0:
+            noise = torch.randn(next_action.shape, generator=self.noise_gen,
+                                device=self.device) * self.target_noise
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_action = (next_action + noise).clamp(-1.0, 1.0)
+        return next_action
+
     @torch.no_grad()
     def target_values(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
         """y = r + gamma^k (1 - d) min_j Q'_j(s', clip(pi'(s') + clip(eps, -c, c), -1, 1)),
         eps ~ N(0, sigma^2) from the agent's noise generator; [B], fp32."""
         with self.autocast():
-            next_action = self.actor_target(b["next_obs"]).float()
-            if self.target_noise > 0:
-                noise = torch.randn(next_action.shape, generator=self.noise_gen,
-                                    device=self.device) * self.target_noise
-                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                next_action = (next_action + noise).clamp(-1.0, 1.0)
+            next_action = self._target_action(b["next_obs"])
             next_q = torch.stack([target(b["next_obs"], next_action).float()
                                   for target in self.critic_targets]).amin(0)
         return b["rewards"] + self.discount(b) * (1.0 - b["terminated"]) * next_q
+
+    @torch.no_grad()
+    def target_distribution(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The distributional target (agent.num_atoms > 1): the next state's return
+        distribution from the target critic whose mean is lower (TD3's clipped double Q,
+        chosen per sample as FastTD3 does; DDPG's one critic), at the smoothed target action,
+        shifted by r + gamma^k (1 - d) z and projected onto the atoms; [B, M], fp32."""
+        with self.autocast():
+            next_action = self._target_action(b["next_obs"])
+            probs = [torch.softmax(target.logits(b["next_obs"], next_action).float(), -1)
+                     for target in self.critic_targets]
+        chosen = probs[0]
+        for other in probs[1:]:
+            lower = (other * self.support).sum(-1) < (chosen * self.support).sum(-1)
+            chosen = torch.where(lower[:, None], other, chosen)
+        discounts = torch.as_tensor(self.discount(b), dtype=torch.float32, device=self.device)
+        discounts = discounts.expand_as(b["rewards"]) * (1.0 - b["terminated"])
+        return project_distribution(chosen, b["rewards"], discounts, self.support)
+
+    def critic_losses(self, b: dict[str, torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """Each critic's loss on the batch and critic 1's mean Q: the squared TD error
+        against the clipped double-Q target, or, for a distributional critic, the
+        cross-entropy of its distribution against the projected target distribution."""
+        if self.support is None:
+            target = self.target_values(b)
+            with self.autocast():
+                current = [critic(b["obs"], b["actions"]).float() for critic in self.critics]
+            return [F.mse_loss(q, target) for q in current], current[0].detach().mean()
+        target = self.target_distribution(b)
+        with self.autocast():
+            logits = [critic.logits(b["obs"], b["actions"]).float() for critic in self.critics]
+        losses = [-(target * torch.log_softmax(z, -1)).sum(-1).mean() for z in logits]
+        q1 = (torch.softmax(logits[0].detach(), -1) * self.support).sum(-1)
+        return losses, q1.mean()
 
     def update(self, batch: dict[str, np.ndarray], cloning: dict[str, Any] | None = None,
                update_actor: bool = True) -> dict[str, torch.Tensor]:
@@ -313,13 +359,9 @@ class TD3Agent(OffPolicyAgent):
         cloning_t = self.cloning_tensors(cloning)
         self.num_updates += 1
         # 1. critics: the clipped double-Q target, both losses summed under one optimiser
-        target = self.target_values(b)
-        with self.autocast():
-            current = [critic(b["obs"], b["actions"]).float() for critic in self.critics]
-        losses = [F.mse_loss(q, target) for q in current]
+        losses, q1_mean = self.critic_losses(b)
         self._step(self.critic_opt, sum(losses))
-        metrics = {"losses/qf1_loss": losses[0].detach(),
-                   "losses/qf1_values": current[0].detach().mean()}
+        metrics = {"losses/qf1_loss": losses[0].detach(), "losses/qf1_values": q1_mean}
         if self.n_critics > 1:
             metrics["losses/qf2_loss"] = losses[1].detach()
         # 2. every policy_delay-th update: the actor against critic 1, then all targets
@@ -360,6 +402,9 @@ class SD3Agent(OffPolicyAgent):
         super().__init__(obs_dim, act_dim, config, device, seed)
         if config.importance_sampling and config.target_noise <= 0:
             raise ValueError("agent.importance_sampling needs agent.target_noise > 0")
+        if config.num_atoms > 1:
+            raise ValueError("agent.num_atoms > 1 (a distributional critic) is for ddpg and td3; "
+                             "SD3's softmax target needs scalar values (num_atoms = 1)")
         self.actors = [self._make_actor() for _ in range(2)]
         self.critics = [self._make_critic() for _ in range(2)]
         self.actor_targets = [self._target_of(a) for a in self.actors]

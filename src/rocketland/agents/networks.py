@@ -22,6 +22,25 @@ import torch.nn.functional as F
 from torch import nn
 
 
+def project_distribution(probs: torch.Tensor, rewards: torch.Tensor, discounts: torch.Tensor,
+                         support: torch.Tensor) -> torch.Tensor:
+    """C51's projection (Bellemare et al. 2017, Algorithm 1): the distribution of
+    ``r + d z`` (``probs`` [B, M] over ``support`` [M], ``d`` = gamma^k (1 - terminated), [B])
+    put back on the atoms: each shifted atom, clipped to [z_1, z_M], splits its mass between
+    its two neighbours in proportion to closeness. Keeps the mean where nothing is clipped."""
+    v_min, v_max, atoms = support[0], support[-1], support.numel()
+    delta = (v_max - v_min) / (atoms - 1)
+    shifted = (rewards[:, None] + discounts[:, None] * support[None, :]).clamp(v_min, v_max)
+    position = (shifted - v_min) / delta
+    lower = position.floor().clamp(0, atoms - 1)
+    upper = position.ceil().clamp(0, atoms - 1)
+    to_lower = torch.where(upper == lower, 1.0, upper - position)  # on an atom: all of it there
+    out = torch.zeros_like(probs)
+    out.scatter_add_(1, lower.long(), probs * to_lower)
+    out.scatter_add_(1, upper.long(), probs * torch.where(upper == lower, 0.0, position - lower))
+    return out
+
+
 def _normaliser(obs_dim: int, obs_norm: bool) -> nn.Module | None:
     if not obs_norm:
         return None
@@ -50,11 +69,18 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q(s, a) with the first layer split into observation and action parts."""
+    """Q(s, a) with the first layer split into observation and action parts.
+
+    With ``support`` (the atoms z_1 < ... < z_M of a distributional critic, C51: Bellemare
+    et al. 2017, as FastTD3 uses it) the last layer gives M logits of the return's
+    distribution over the atoms (:meth:`logits`), and ``forward`` its mean sum_i p_i z_i, so
+    actors and acting rules use a distributional critic as they use a scalar one."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int],
-                 obs_norm: bool = False):
+                 obs_norm: bool = False, support: torch.Tensor | None = None):
         super().__init__()
+        # not saved with the weights: a config setting (agent.num_atoms, v_min, v_max)
+        self.register_buffer("support", support, persistent=False)
         self.obs_norm = _normaliser(obs_dim, obs_norm)
         first = nn.Linear(obs_dim + act_dim, hidden_sizes[0])  # standard init of concat input
         self.obs_in = nn.Linear(obs_dim, hidden_sizes[0])
@@ -66,11 +92,18 @@ class Critic(nn.Module):
         widths = list(hidden_sizes)
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:],
                                                                       strict=True))
-        self.out = nn.Linear(widths[-1], 1)
+        self.out = nn.Linear(widths[-1], 1 if support is None else support.numel())
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Q values, shape ``broadcast(obs.shape[:-1], act.shape[:-1])``: obs [B, 1, S] against
         act [P, B, K, A] gives [P, B, K] (SD3's K samples per next-state)."""
+        if self.support is None:
+            return self.logits(obs, act)[..., 0]
+        return (torch.softmax(self.logits(obs, act).float(), -1) * self.support).sum(-1)
+
+    def logits(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """The last layer's outputs, shape ``broadcast(...) + (M,)``: the logits over the
+        atoms of a distributional critic (M = 1 for a scalar one: Q itself)."""
         if self.obs_norm is not None:
             obs = self.obs_norm(obs)
         shape = torch.broadcast_shapes(obs.shape[:-1], act.shape[:-1])
@@ -84,7 +117,7 @@ class Critic(nn.Module):
             # in place (autograd-safe after a Linear): on the CPU a fresh activation-sized
             # tensor per ReLU measured ~1.6x slower at SD3's 25,600-row targets
             x = F.relu(layer(x), inplace=True)
-        return self.out(x).view(shape)
+        return self.out(x).view(*shape, self.out.out_features)
 
 
 # ---------------------------------------------------------------------------------------
