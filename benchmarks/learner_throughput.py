@@ -1,7 +1,7 @@
 """Env steps per second of collection plus learning, for four trainers, in one run.
 
-1. the parallel SD3 recipe (``configs/sd3_rocket.toml``: 1024 envs, FastTD3's
-   large batches and few updates per vector step);
+1. the parallel SD3 recipe (``configs/sd3_rocket.toml``: 256 envs, FastTD3's running
+   normalisation and mixed noise, 8 updates of batch 512 per vector step);
 2. the parallel TD3 recipe (``configs/td3_rocket.toml``);
 3. PPO (``configs/ppo_rocket.toml`` if present, else ``agent.algo = "ppo"`` defaults at
    1024 envs);
