@@ -205,6 +205,15 @@ def test_export_policy_from_a_checkpoint_matches_the_final_policy_and_records_tr
 
     from_metrics = read_training_log(run_dir / "metrics.csv")
     np.testing.assert_allclose(from_metrics["episodic_return"], [float(r["episodic_return"]) for r in rows])
+    # it learned alone, so Fig. 3's condensed curve comes too: the returns per eval_every
+    # (400) env steps (Pendulum reports no C1, so no evaluation rows)
+    from rocketland.plots import read_learning_curve
+
+    curve = read_learning_curve(out.parent / "td3_curve.csv")
+    np.testing.assert_allclose(curve["return"][:, 2], [np.mean(from_metrics["episodic_return"][:1]),
+                                                       np.mean(from_metrics["episodic_return"][1:3]),
+                                                       from_metrics["episodic_return"][3]])
+    assert curve["return"][:, 0].tolist() == [400, 800, 800]
     assert main(["export-policy", "--run-dir", str(run_dir), "--out", str(tmp_path / "x.txt")]) == 2
     assert "must name a .json" in capsys.readouterr().err
     assert main(["export-policy", "--run-dir", str(tmp_path / "nothing"), "--out", str(out)]) == 2

@@ -73,8 +73,10 @@ def warm_start(agent: OffPolicyAgent, path: str | Path, cfg: TrainConfig) -> dic
 def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     """Write the policy of ``run_dir``'s latest checkpoint to ``out`` (``NAME.json`` +
     ``NAME.safetensors``, with the training record; with ``run.keep_best`` the networks it
-    kept), plus ``NAME_progress.csv``: one row per
-    finished training episode up to that checkpoint (for Fig. 3). Works on a running run:
+    kept), plus ``NAME_progress.csv`` (DDPG, TD3, SD3): one row per finished training episode
+    up to that checkpoint, and, for a run that learned alone (no imitation, no initial
+    policy), ``NAME_curve.csv``: the returns condensed per ``run.eval_every`` env steps (at
+    most 1M) and every periodic evaluation's C1 (both for Fig. 3). Works on a running run:
     it reads only the verified checkpoint and the metrics rows it covers."""
     run_dir, out = Path(run_dir), Path(out)
     if out.suffix != ".json":
@@ -102,19 +104,23 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     # everything is read and checked before anything is written; the .json goes last
-    if cfg.agent.algo == "ppo":  # hundreds of thousands of episodes: a condensed curve instead
+    logs: dict[str, list[str]] = {}
+    learned_alone = not cfg.imitation.enabled and not cfg.run.init_policy
+    if learned_alone:  # Fig. 3, learning alone: returns per bucket of env steps, every evaluation
         from rocketland.plots import LEARNING_CURVE_HEADER, learning_curve_rows
 
-        curve = learning_curve_rows(run_dir / "metrics.csv", max_bytes=int(state["csv_offset"]))
-        lines = [LEARNING_CURVE_HEADER] + [f"{k},{s},{e},{v!r}" for k, s, e, v in curve]
-        log_name = f"{out.stem}_curve.csv"
-    else:
+        bucket = cfg.run.eval_every if 0 < cfg.run.eval_every < 1_000_000 else 1_000_000
+        curve = learning_curve_rows(run_dir / "metrics.csv", bucket_steps=bucket,
+                                    max_bytes=int(state["csv_offset"]))
+        logs[f"{out.stem}_curve.csv"] = [LEARNING_CURVE_HEADER] + [f"{k},{s},{e},{v!r}" for k, s, e, v in curve]
+    if cfg.agent.algo != "ppo":  # one row per episode (PPO ends hundreds of thousands)
         progress = progress_rows(run_dir / "metrics.csv", int(state["csv_offset"]))
         lines = ["episode,global_step,episodic_return,episodic_length,success_rate"]
         lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in progress]
-        log_name = f"{out.stem}_progress.csv"
+        logs[f"{out.stem}_progress.csv"] = lines
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out.parent / log_name, ("\n".join(lines) + "\n").encode())
+    for log_name, lines in logs.items():
+        atomic_write_bytes(out.parent / log_name, ("\n".join(lines) + "\n").encode())
     if cfg.run.keep_best and state.get("best_eval") is not None:
         return write_kept_policy(run_dir, out, record, state["best_eval"])
     return save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
