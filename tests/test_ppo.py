@@ -204,6 +204,14 @@ def test_keep_best_ships_the_networks_of_the_best_periodic_evaluation(tmp_path, 
     exported = export_policy(best, tmp_path / "out" / "kept.json")  # from the final checkpoint
     assert json.loads(exported.read_text())["training"]["kept_eval"]["env_steps"] == 1536
     assert (tmp_path / "out" / "kept.safetensors").read_bytes() == (best / "policy.safetensors").read_bytes()
+    # a best.json newer than the newest checkpoint (a running run) is refused before anything
+    # is written
+    tampered = json.loads((best / "best.json").read_text())
+    tampered["training"]["kept_eval"]["env_steps"] = 2560
+    (best / "best.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match="export again after the next checkpoint"):
+        export_policy(best, tmp_path / "refused" / "kept.json")
+    assert not (tmp_path / "refused").exists()
     last = run("last", keep_best=False)
     assert "kept_eval" not in json.loads((last / "policy.json").read_text())["training"]
     final = actor_weights(last)

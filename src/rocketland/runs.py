@@ -284,12 +284,9 @@ def machine_description() -> dict[str, Any]:
             "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
 
 
-def write_kept_policy(run_dir: Path, out: Path, record: dict[str, Any],
-                      kept_eval: dict[str, Any]) -> Path:
-    """Write ``out`` (``NAME.json`` + ``NAME.safetensors``): the networks ``run.keep_best``
-    kept in ``run_dir/best.json``, with the whole run's ``record`` and ``kept_eval`` (the
-    evaluation that chose them, as the checkpoint or the trainer knows it). Refuses a
-    ``best.json`` that is not that evaluation's (written after the newest checkpoint)."""
+def read_kept_policy(run_dir: Path, kept_eval: dict[str, Any]) -> dict[str, Any]:
+    """``run_dir/best.json``, checked to hold the networks of ``kept_eval``; a ValueError
+    where it is missing or newer than the checkpoint (written after the newest one)."""
     best = run_dir / f"{BEST_STEM}.json"
     if not best.exists():
         raise ValueError(f"{run_dir} keeps its best networks (run.keep_best) but has no {best.name}")
@@ -297,6 +294,16 @@ def write_kept_policy(run_dir: Path, out: Path, record: dict[str, Any],
     if (meta.get("training") or {}).get("kept_eval") != kept_eval:
         raise ValueError(f"{best} holds the evaluation {meta.get('training', {}).get('kept_eval')}, the "
                          f"newest checkpoint keeps {kept_eval}: export again after the next checkpoint")
+    return meta
+
+
+def write_kept_policy(run_dir: Path, out: Path, record: dict[str, Any],
+                      kept_eval: dict[str, Any]) -> Path:
+    """Write ``out`` (``NAME.json`` + ``NAME.safetensors``): the networks ``run.keep_best``
+    kept in ``run_dir/best.json``, with the whole run's ``record`` and ``kept_eval`` (the
+    evaluation that chose them, as the checkpoint or the trainer knows it). Refuses a
+    ``best.json`` that is not that evaluation's (:func:`read_kept_policy`)."""
+    meta = read_kept_policy(run_dir, kept_eval)
     weights = (run_dir / meta["weights"]).read_bytes()
     meta["weights"] = f"{out.stem}.safetensors"
     meta["training"] = {**record, "kept_eval": kept_eval}
@@ -513,4 +520,5 @@ def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
 
 __all__ = ["BEST_STEM", "CHECKPOINT_FORMAT", "RUN_OUTPUTS", "Checkpoint", "MetricsLog", "RunBase", "check_new_run_dir",
            "checkpoint_config", "choose_num_threads", "configure_torch", "load_checkpoint", "machine_description",
-           "resolve_device", "segment_seed", "training_record", "write_checkpoint", "write_kept_policy"]
+           "read_kept_policy", "resolve_device", "segment_seed", "training_record", "write_checkpoint",
+           "write_kept_policy"]

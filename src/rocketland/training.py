@@ -34,6 +34,7 @@ from rocketland.runs import (
     checkpoint_directory,
     load_checkpoint,
     machine_description,
+    read_kept_policy,
     training_record,
     write_checkpoint,
     write_kept_policy,
@@ -104,6 +105,9 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     # everything is read and checked before anything is written; the .json goes last
+    keeps_best = cfg.run.keep_best and state.get("best_eval") is not None
+    if keeps_best:
+        read_kept_policy(run_dir, state["best_eval"])
     logs: dict[str, list[str]] = {}
     learned_alone = not cfg.imitation.enabled and not cfg.run.init_policy
     if learned_alone:  # Fig. 3, learning alone: returns per bucket of env steps, every evaluation
@@ -121,7 +125,7 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     for log_name, lines in logs.items():
         atomic_write_bytes(out.parent / log_name, ("\n".join(lines) + "\n").encode())
-    if cfg.run.keep_best and state.get("best_eval") is not None:
+    if keeps_best:
         return write_kept_policy(run_dir, out, record, state["best_eval"])
     return save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
                        action_low=low, action_high=high, training=record, stem=out.stem)
