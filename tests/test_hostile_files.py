@@ -157,6 +157,16 @@ def test_resume_refuses_the_checkpoints_of_another_configuration(half_run, tmp_p
     assert "another configuration" in capsys.readouterr().err
 
 
+def test_resume_accepts_a_config_json_written_before_a_setting_existed(half_run, tmp_path):
+    """A run started by an earlier version has no entry for a setting added since; its
+    default is what the run used, so the resume compares the two with defaults filled in."""
+    run_dir = copy(half_run, tmp_path)
+    config = json.loads((run_dir / "config.json").read_text())
+    del config["agent"]["exploration_noise_max"]
+    (run_dir / "config.json").write_text(json.dumps(config))
+    assert main(["train", "--run-dir", str(run_dir), "--resume", "--no-progress"]) == 0
+
+
 @pytest.mark.parametrize("leftover", ["policy.json", "checkpoints/step_000000000400/state.json"])
 def test_a_new_run_never_overwrites_or_adopts_an_earlier_runs_files(tmp_path, capsys, leftover):
     run_dir = tmp_path / "run"

@@ -204,14 +204,19 @@ def test_keep_best_ships_the_networks_of_the_best_periodic_evaluation(tmp_path, 
     exported = export_policy(best, tmp_path / "out" / "kept.json")  # from the final checkpoint
     assert json.loads(exported.read_text())["training"]["kept_eval"]["env_steps"] == 1536
     assert (tmp_path / "out" / "kept.safetensors").read_bytes() == (best / "policy.safetensors").read_bytes()
-    # a best.json newer than the newest checkpoint (a running run) is refused before anything
-    # is written
-    tampered = json.loads((best / "best.json").read_text())
-    tampered["training"]["kept_eval"]["env_steps"] = 2560
-    (best / "best.json").write_text(json.dumps(tampered))
-    with pytest.raises(ValueError, match="export again after the next checkpoint"):
-        export_policy(best, tmp_path / "refused" / "kept.json")
-    assert not (tmp_path / "refused").exists()
+    # the checkpoint holds its own copy of the kept networks: a best.json that a later
+    # evaluation of a running run overwrote does not change what the checkpoint exports, and
+    # a resume puts the checkpoint's copy back
+    later = json.loads((best / "best.json").read_text())
+    later["training"]["kept_eval"]["env_steps"] = 2560
+    (best / "best.json").write_text(json.dumps(later))
+    (best / "best.safetensors").write_bytes(b"overwritten")
+    again = export_policy(best, tmp_path / "again" / "kept.json")
+    assert json.loads(again.read_text())["training"]["kept_eval"]["env_steps"] == 1536
+    assert (tmp_path / "again" / "kept.safetensors").read_bytes() == (best / "policy.safetensors").read_bytes()
+    PPOTrainer.resume(best, progress=False, tensorboard=False)
+    assert json.loads((best / "best.json").read_text())["training"]["kept_eval"]["env_steps"] == 1536
+    assert (best / "best.safetensors").read_bytes() == (best / "policy.safetensors").read_bytes()
     last = run("last", keep_best=False)
     assert "kept_eval" not in json.loads((last / "policy.json").read_text())["training"]
     final = actor_weights(last)

@@ -89,9 +89,9 @@ def atomic_write_json(path: str | Path, data: Any) -> None:
     atomic_write_text(path, json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n")
 
 
-def progress_rows(metrics_csv: str | Path, limit: int | None = None) -> list[tuple]:
-    """``(episode, global_step, return, length, success_rate)`` per finished episode, from a
-    run's long-format ``metrics.csv`` (its first ``limit`` bytes when given)."""
+def read_metrics_log(metrics_csv: str | Path, limit: int | None = None) -> str:
+    """A run's ``metrics.csv`` as text (its first ``limit`` bytes when given: a checkpoint's
+    offset), refused with a ValueError where it is shorter than that or holds NUL bytes."""
     with open(metrics_csv, "rb") as fh:
         data = fh.read(limit if limit is not None else -1)
     if limit is not None and len(data) < limit:
@@ -100,7 +100,13 @@ def progress_rows(metrics_csv: str | Path, limit: int | None = None) -> list[tup
     nul = data.find(b"\x00")
     if nul >= 0:
         raise ValueError(f"{metrics_csv} holds NUL bytes from byte {nul} on (damaged)")
-    text = data.decode("utf-8", errors="replace")
+    return data.decode("utf-8", errors="replace")
+
+
+def progress_rows(metrics_csv: str | Path, limit: int | None = None) -> list[tuple]:
+    """``(episode, global_step, return, length, success_rate)`` per finished episode, from a
+    run's long-format ``metrics.csv`` (its first ``limit`` bytes when given)."""
+    text = read_metrics_log(metrics_csv, limit)
     rows: list[list] = []
     for number, line in enumerate(text.splitlines()[1:], start=2):
         parts = line.split(",")

@@ -308,26 +308,27 @@ def learning_curve_rows(metrics_csv: Path, bucket_steps: int = 1_000_000,
     and every periodic evaluation's C1 rate (``("eval_c1", step, episodes so far, rate)``).
     A PPO run ends hundreds of thousands of episodes; this keeps a few hundred rows. Only the
     first ``max_bytes`` of the file are read (a checkpoint's offset)."""
+    from rocketland.io import read_metrics_log
+
+    text = read_metrics_log(metrics_csv, max_bytes)
     rows: list[tuple] = []
     episodes, bucket, total, count = 0, None, 0.0, 0
     step_text = "0"
-    with open(metrics_csv, newline="") as fh:
-        text = fh.read(max_bytes) if max_bytes is not None else fh.read()
-        for line in text.splitlines():
-            step_text, _, rest = line.partition(",")
-            tag, _, value = rest.rpartition(",")
-            if tag == "charts/episodic_return":
-                step = int(step_text)
-                b = step // bucket_steps
-                if bucket is not None and b != bucket and count:
-                    rows.append(("return", (bucket + 1) * bucket_steps, episodes, total / count))
-                    total, count = 0.0, 0
-                bucket = b
-                episodes += 1
-                total += float(value)
-                count += 1
-            elif tag == "eval/success_rate":
-                rows.append(("eval_c1", int(step_text), episodes, float(value)))
+    for line in text.splitlines():
+        step_text, _, rest = line.partition(",")
+        tag, _, value = rest.rpartition(",")
+        if tag == "charts/episodic_return":
+            step = int(step_text)
+            b = step // bucket_steps
+            if bucket is not None and b != bucket and count:
+                rows.append(("return", (bucket + 1) * bucket_steps, episodes, total / count))
+                total, count = 0.0, 0
+            bucket = b
+            episodes += 1
+            total += float(value)
+            count += 1
+        elif tag == "eval/success_rate":
+            rows.append(("eval_c1", int(step_text), episodes, float(value)))
     if count:
         rows.append(("return", int(step_text), episodes, total / count))
     return rows

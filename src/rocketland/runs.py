@@ -186,7 +186,7 @@ def _read_json(path: Path) -> dict[str, Any]:
         raise ValueError(f"{path} is not valid JSON (truncated or corrupted?): {exc}") from exc
 
 
-CHECKPOINT_FILES = {"agent.safetensors", "replay.npz", "state.json"}
+CHECKPOINT_FILES = {"agent.safetensors", "replay.npz", "state.json", "best.json", "best.safetensors"}
 
 
 def checkpoint_directory(ckpt_root: Path, name: Any) -> Path:
@@ -203,6 +203,9 @@ class Checkpoint:
     state: dict[str, Any]
     tensors: dict[str, torch.Tensor]
     replay: dict[str, np.ndarray]
+    # the run.keep_best networks as they were at the checkpoint (best.json's text and
+    # best.safetensors' bytes), when the run kept any
+    kept: dict[str, bytes] | None = None
 
 
 def load_checkpoint(run_dir: str | Path) -> Checkpoint:
@@ -229,7 +232,10 @@ def load_checkpoint(run_dir: str | Path) -> Checkpoint:
     state = _read_json(ckpt_dir / "state.json")
     tensors = load_safetensors(ckpt_dir / "agent.safetensors")
     replay = _load_npz(ckpt_dir / "replay.npz") if "replay.npz" in files else {}  # PPO keeps none
-    return Checkpoint(state, tensors, replay)
+    kept = None
+    if f"{BEST_STEM}.json" in files:
+        kept = {name: (ckpt_dir / name).read_bytes() for name in (f"{BEST_STEM}.json", f"{BEST_STEM}.safetensors")}
+    return Checkpoint(state, tensors, replay, kept)
 
 
 def checkpoint_config(run_dir: str | Path, total_steps: int | None = None) -> tuple[TrainConfig, Checkpoint]:
@@ -262,6 +268,10 @@ def write_checkpoint(run_dir: Path, global_step: int, tensors: dict[str, torch.T
     state = {"format": CHECKPOINT_FORMAT, "global_step": global_step, **state}
     atomic_write_bytes(ckpt_dir / "state.json", (json.dumps(state, indent=1) + "\n").encode())
     names.append("state.json")
+    if state.get("best_eval") is not None:  # run.keep_best: the kept networks as they are now,
+        for name in (f"{BEST_STEM}.json", f"{BEST_STEM}.safetensors"):  # which later evaluations overwrite
+            atomic_write_bytes(ckpt_dir / name, (Path(run_dir) / name).read_bytes())
+            names.append(name)
     files = {name: _sha256(ckpt_dir / name) for name in names}
     pointer = {"format": CHECKPOINT_FORMAT, "directory": ckpt_dir.name,
                "global_step": global_step, "files": files}
@@ -284,27 +294,38 @@ def machine_description() -> dict[str, Any]:
             "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
 
 
-def read_kept_policy(run_dir: Path, kept_eval: dict[str, Any]) -> dict[str, Any]:
-    """``run_dir/best.json``, checked to hold the networks of ``kept_eval``; a ValueError
-    where it is missing or newer than the checkpoint (written after the newest one)."""
+def read_kept_policy(run_dir: Path, kept_eval: dict[str, Any],
+                     kept: dict[str, bytes] | None = None) -> tuple[dict[str, Any], bytes]:
+    """The kept networks' ``best.json`` (parsed) and weights: from ``kept`` (a checkpoint's
+    copy) when given, else from ``run_dir``; checked to be the networks of ``kept_eval``
+    (a ValueError where they are missing or are another evaluation's)."""
     best = run_dir / f"{BEST_STEM}.json"
-    if not best.exists():
-        raise ValueError(f"{run_dir} keeps its best networks (run.keep_best) but has no {best.name}")
-    meta = json.loads(best.read_text())
+    if kept is None:
+        if not best.exists():
+            raise ValueError(f"{run_dir} keeps its best networks (run.keep_best) but has no {best.name}")
+        kept = {best.name: best.read_bytes()}
+        kept[f"{BEST_STEM}.safetensors"] = (run_dir / json.loads(kept[best.name])["weights"]).read_bytes()
+    meta = json.loads(kept[best.name])
     if (meta.get("training") or {}).get("kept_eval") != kept_eval:
         raise ValueError(f"{best} holds the evaluation {meta.get('training', {}).get('kept_eval')}, the "
-                         f"newest checkpoint keeps {kept_eval}: export again after the next checkpoint")
-    return meta
+                         f"run keeps {kept_eval}")
+    return meta, kept[f"{BEST_STEM}.safetensors"]
+
+
+def restore_kept_policy(run_dir: Path, kept: dict[str, bytes] | None) -> None:
+    """Put a checkpoint's kept networks back in ``run_dir`` (a resumed run continues from
+    them, not from a best.json written after the checkpoint)."""
+    for name, data in (kept or {}).items():
+        atomic_write_bytes(Path(run_dir) / name, data)
 
 
 def write_kept_policy(run_dir: Path, out: Path, record: dict[str, Any],
-                      kept_eval: dict[str, Any]) -> Path:
+                      kept_eval: dict[str, Any], kept: dict[str, bytes] | None = None) -> Path:
     """Write ``out`` (``NAME.json`` + ``NAME.safetensors``): the networks ``run.keep_best``
-    kept in ``run_dir/best.json``, with the whole run's ``record`` and ``kept_eval`` (the
-    evaluation that chose them, as the checkpoint or the trainer knows it). Refuses a
-    ``best.json`` that is not that evaluation's (:func:`read_kept_policy`)."""
-    meta = read_kept_policy(run_dir, kept_eval)
-    weights = (run_dir / meta["weights"]).read_bytes()
+    kept (a checkpoint's copy ``kept``, else ``run_dir/best.json``), with the whole run's
+    ``record`` and ``kept_eval`` (the evaluation that chose them). Refuses networks that
+    are not that evaluation's (:func:`read_kept_policy`)."""
+    meta, weights = read_kept_policy(run_dir, kept_eval, kept)
     meta["weights"] = f"{out.stem}.safetensors"
     meta["training"] = {**record, "kept_eval": kept_eval}
     atomic_write_bytes(out.parent / meta["weights"], weights)
@@ -406,6 +427,7 @@ class RunBase:
         self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
         self.last_eval_step = s.get("last_eval_step")
         self.best_eval = s.get("best_eval")
+        restore_kept_policy(self.run_dir, ckpt.kept)
         self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
         self.rng.bit_generator.state = s["rng"]["numpy"]
         version, internal, gauss = s["rng"]["python"]
@@ -520,5 +542,6 @@ def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
 
 __all__ = ["BEST_STEM", "CHECKPOINT_FORMAT", "RUN_OUTPUTS", "Checkpoint", "MetricsLog", "RunBase", "check_new_run_dir",
            "checkpoint_config", "choose_num_threads", "configure_torch", "load_checkpoint", "machine_description",
-           "read_kept_policy", "resolve_device", "segment_seed", "training_record", "write_checkpoint",
+           "read_kept_policy", "resolve_device", "restore_kept_policy", "segment_seed", "training_record",
+           "write_checkpoint",
            "write_kept_policy"]

@@ -106,8 +106,8 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     # everything is read and checked before anything is written; the .json goes last
     keeps_best = cfg.run.keep_best and state.get("best_eval") is not None
-    if keeps_best:
-        read_kept_policy(run_dir, state["best_eval"])
+    if keeps_best:  # the checkpoint's own copy (older checkpoints: run_dir/best.json)
+        read_kept_policy(run_dir, state["best_eval"], ckpt.kept)
     logs: dict[str, list[str]] = {}
     learned_alone = not cfg.imitation.enabled and not cfg.run.init_policy
     if learned_alone:  # Fig. 3, learning alone: returns per bucket of env steps, every evaluation
@@ -126,7 +126,7 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
     for log_name, lines in logs.items():
         atomic_write_bytes(out.parent / log_name, ("\n".join(lines) + "\n").encode())
     if keeps_best:
-        return write_kept_policy(run_dir, out, record, state["best_eval"])
+        return write_kept_policy(run_dir, out, record, state["best_eval"], ckpt.kept)
     return save_policy(agent, out.parent, env_id=cfg.run.env_id, env_kwargs=cfg.env_kwargs,
                        action_low=low, action_high=high, training=record, stem=out.stem)
 
@@ -360,6 +360,16 @@ def resume_trainer(run_dir: str | Path, **kwargs: Any):
     return Trainer.resume(run_dir, **kwargs)
 
 
+def _normalised_config(values: Any) -> Any:
+    """A saved configuration with every setting filled in (a run written before a setting
+    existed holds its default), so that two saves of one run compare equal; as saved where
+    it does not parse (the comparison then refuses it)."""
+    try:
+        return config_from_dict(values).to_dict()
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return values
+
+
 def _check_resume(run_dir: Path, state: dict[str, Any], total_steps: int | None) -> None:
     step = int(state["global_step"])
     if total_steps is not None and total_steps < step:
@@ -367,8 +377,8 @@ def _check_resume(run_dir: Path, state: dict[str, Any], total_steps: int | None)
                          f"in {run_dir}; give at least {step}")
     config_path = run_dir / "config.json"
     if config_path.exists():
-        own = _read_json(config_path)
-        theirs = dict(state["config"])
+        own = _normalised_config(_read_json(config_path))
+        theirs = _normalised_config(dict(state["config"]))
         if isinstance(own, dict):
             own_run = {k: v for k, v in (own.get("run") or {}).items() if k != "total_steps"}
             their_run = {k: v for k, v in (theirs.get("run") or {}).items() if k != "total_steps"}
