@@ -331,3 +331,20 @@ def test_mixed_exploration_noise_draws_one_std_per_env_and_episode(tmp_path):
 def test_mixed_exploration_noise_below_the_fixed_std_is_refused():
     with pytest.raises(ValueError, match="exploration_noise_max"):
         config_from_dict({"agent": {"exploration_noise": 0.1, "exploration_noise_max": 0.05}}, "td3")
+
+
+def test_off_policy_record_notes_the_first_evaluation_at_95_percent(tmp_path):
+    """As PPO's: the first periodic evaluation at or above 95 % C1 goes into the checkpoint
+    and the policy record (env steps, wall-clock), and a later one does not move it."""
+    from rocketland.runs import training_record
+
+    trainer = Trainer(small_config("td3"), tmp_path / "run", progress=False, tensorboard=False)
+    for step, rate in ((400, 0.9), (800, 0.96), (1200, 0.99)):
+        trainer.global_step, trainer.last_eval = step, {"eval/success_rate": rate}
+        trainer._after_eval()
+    assert trainer.first_success_mark["env_steps"] == 800
+    assert trainer.first_success_mark["success_rate"] == 0.96
+    state = trainer._common_state()
+    assert state["first_success_mark"] == trainer.first_success_mark
+    record = training_record(trainer.cfg, 1200, 3, 0, 1.0, {}, {}, state)
+    assert record["first_eval_at_95"]["env_steps"] == 800

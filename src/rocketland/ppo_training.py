@@ -34,8 +34,6 @@ from rocketland.runs import (
     write_checkpoint,
 )
 
-SUCCESS_MARK = 0.95  # the policy record notes the first periodic evaluation at or above this C1 rate
-
 
 class _DeterministicActor:
     """The ``agent.act(obs) -> actions in [-1, 1]`` face that :func:`rocketland.rollout.evaluate` calls."""
@@ -66,16 +64,13 @@ class PPOTrainer(RunBase):
             raise ValueError(f"agent.num_minibatches = {pc.num_minibatches} exceeds the rollout "
                              f"of num_envs x num_steps = {self.batch_size} samples")
 
-        self.first_success_mark: dict[str, float] | None = None
         self._open_log(_checkpoint)
 
     # --- resume and checkpoints ------------------------------------------------------------
 
     def _restore(self, ckpt: Checkpoint) -> int:
-        s = ckpt.state
         try:
             self.agent.load_state_tensors(ckpt.tensors)
-            self.first_success_mark = s.get("first_success_mark")
             return self._restore_counters(ckpt)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise ValueError(f"checkpoint state is incomplete or invalid: {exc}") from exc
@@ -83,8 +78,7 @@ class PPOTrainer(RunBase):
     def save_checkpoint(self) -> Path:
         tensors = self.agent.state_tensors()
         tensors["rng.torch_global"] = torch.get_rng_state()
-        state = {**self._common_state(), "first_success_mark": self.first_success_mark}
-        return write_checkpoint(self.run_dir, self.global_step, tensors, state)
+        return write_checkpoint(self.run_dir, self.global_step, tensors, self._common_state())
 
     # --- the loop --------------------------------------------------------------------------
     def _run_eval(self) -> None:
@@ -95,11 +89,7 @@ class PPOTrainer(RunBase):
         self.last_eval_step = self.global_step
         for tag, value in self.last_eval.items():
             self.log.log(self.global_step, tag, value)
-        self._keep_if_best()
-        rate = self.last_eval.get("eval/success_rate")
-        if self.first_success_mark is None and rate is not None and rate >= SUCCESS_MARK:
-            self.first_success_mark = {"success_rate": rate, "env_steps": self.global_step,
-                                       "wall_clock_s": round(self.wall_clock_s(), 1)}
+        self._after_eval()
 
     def _learning_rate(self) -> float:
         pc = self.cfg.agent

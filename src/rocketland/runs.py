@@ -347,6 +347,8 @@ def training_record(cfg: TrainConfig, global_step: int, episodes: int, num_updat
     for key in ("init_policy", "imitation"):
         if state and state.get(key):
             record[key] = state[key]
+    if state and "first_success_mark" in state:
+        record["first_eval_at_95"] = state["first_success_mark"]
     return record
 
 
@@ -400,6 +402,8 @@ class RunBase:
         self.last_eval: dict[str, float] = {}
         self.last_eval_step: int | None = None  # env step of the newest logged evaluation
         self.best_eval: dict[str, float] | None = None  # the kept periodic evaluation (keep_best)
+        # the first periodic evaluation at or above SUCCESS_MARK (in the policy record)
+        self.first_success_mark: dict[str, float] | None = None
         self.wall_clock_before = 0.0  # s of training in earlier processes (resumed runs)
         self._process_start = time.perf_counter()
 
@@ -427,6 +431,7 @@ class RunBase:
         self.last_eval = {k: float(v) for k, v in s["last_eval"].items()}
         self.last_eval_step = s.get("last_eval_step")
         self.best_eval = s.get("best_eval")
+        self.first_success_mark = s.get("first_success_mark")
         restore_kept_policy(self.run_dir, ckpt.kept)
         self.wall_clock_before = float(s.get("wall_clock_s", 0.0))
         self.rng.bit_generator.state = s["rng"]["numpy"]
@@ -449,6 +454,7 @@ class RunBase:
             "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
             "best_eval": self.best_eval,
+            "first_success_mark": self.first_success_mark,
             "csv_offset": self.log.offset(),
             "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
             "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
@@ -456,6 +462,15 @@ class RunBase:
                     "agent_noise": "agent.safetensors:rng.noise_gen"},
             "config": self.cfg.to_dict(),
         }
+
+    def _after_eval(self) -> None:
+        """What every periodic evaluation updates: the first time C1 reached SUCCESS_MARK
+        (env steps and wall-clock, for the policy record) and the kept-best networks."""
+        rate = self.last_eval.get("eval/success_rate")
+        if self.first_success_mark is None and rate is not None and rate >= SUCCESS_MARK:
+            self.first_success_mark = {"success_rate": rate, "env_steps": self.global_step,
+                                       "wall_clock_s": round(self.wall_clock_s(), 1)}
+        self._keep_if_best()
 
     def _keep_if_best(self) -> None:
         """With ``run.keep_best``: write the networks just evaluated to ``best.json`` /
@@ -513,6 +528,7 @@ class RunBase:
         return post
 
 
+SUCCESS_MARK = 0.95  # the policy record notes the first periodic evaluation at or above this C1 rate
 BEST_STEM = "best"  # run_dir/best.json: the networks run.keep_best keeps
 RUN_OUTPUTS = ("policy.json", "policy.safetensors", f"{BEST_STEM}.json", f"{BEST_STEM}.safetensors",
                "metrics.csv", "config.json", "checkpoints", "tb")

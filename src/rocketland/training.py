@@ -100,8 +100,6 @@ def export_policy(run_dir: str | Path, out: str | Path) -> Path:
         record = training_record(cfg, state["global_step"], state["episodes"], agent.num_updates,
                                  state.get("wall_clock_s", float("nan")), state.get("machine", {}),
                                  state.get("last_eval", {}), state)
-        if "first_success_mark" in state:
-            record["first_eval_at_95"] = state["first_success_mark"]
     except (KeyError, TypeError) as exc:
         raise ValueError(f"checkpoint of {run_dir} lacks {exc}") from exc
     # everything is read and checked before anything is written; the .json goes last
@@ -211,7 +209,7 @@ class Trainer(RunBase):
         self.last_eval_step = self.global_step
         for tag, value in self.last_eval.items():
             self.log.log(self.global_step, tag, value)
-        self._keep_if_best()
+        self._after_eval()
 
     def train(self, *, _stop_after: int | None = None) -> dict[str, Any]:
         """Run to ``run.total_steps`` env steps. ``_stop_after`` (tests) simulates a crash:
@@ -293,7 +291,8 @@ class Trainer(RunBase):
                                                 self.agent.num_updates, self.wall_clock_s(),
                                                 machine_description(), self.last_eval,
                                                 {"init_policy": self.init_policy_record,
-                                                 "imitation": self.imitation_record}))
+                                                 "imitation": self.imitation_record,
+                                                 "first_success_mark": self.first_success_mark}))
         self.log.close()
         self.envs.close()
         self.eval_envs.close()
