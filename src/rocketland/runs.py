@@ -300,14 +300,16 @@ def read_kept_policy(run_dir: Path, kept_eval: dict[str, Any],
     copy) when given, else from ``run_dir``; checked to be the networks of ``kept_eval``
     (a ValueError where they are missing or are another evaluation's)."""
     best = run_dir / f"{BEST_STEM}.json"
+    source = f"the checkpoint's copy of {best.name}"
     if kept is None:
         if not best.exists():
             raise ValueError(f"{run_dir} keeps its best networks (run.keep_best) but has no {best.name}")
         kept = {best.name: best.read_bytes()}
         kept[f"{BEST_STEM}.safetensors"] = (run_dir / json.loads(kept[best.name])["weights"]).read_bytes()
+        source = str(best)
     meta = json.loads(kept[best.name])
     if (meta.get("training") or {}).get("kept_eval") != kept_eval:
-        raise ValueError(f"{best} holds the evaluation {meta.get('training', {}).get('kept_eval')}, the "
+        raise ValueError(f"{source} holds the evaluation {meta.get('training', {}).get('kept_eval')}, the "
                          f"run keeps {kept_eval}")
     return meta, kept[f"{BEST_STEM}.safetensors"]
 
@@ -559,5 +561,4 @@ def check_new_run_dir(run_dir: str | Path, force: bool = False) -> None:
 __all__ = ["BEST_STEM", "CHECKPOINT_FORMAT", "RUN_OUTPUTS", "Checkpoint", "MetricsLog", "RunBase", "check_new_run_dir",
            "checkpoint_config", "choose_num_threads", "configure_torch", "load_checkpoint", "machine_description",
            "read_kept_policy", "resolve_device", "restore_kept_policy", "segment_seed", "training_record",
-           "write_checkpoint",
-           "write_kept_policy"]
+           "write_checkpoint", "write_kept_policy"]

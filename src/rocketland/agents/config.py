@@ -232,18 +232,26 @@ def agent_config(values: dict[str, Any], algo: str | None = None,
         apply_values("agent", agent, values)
     agent.algo = algo
     validate(agent)
-    if algo != "ppo" and agent.num_atoms > 1:
-        if algo == "sd3":
+    if algo != "ppo":
+        check_settings_agree(agent)
+    return agent
+
+
+def check_settings_agree(cfg: AgentConfig) -> None:
+    """The DDPG/TD3/SD3 settings that depend on each other (each alone is checked by its
+    field): a ValueError naming them where they do not fit together. Called by
+    :func:`agent_config` and by every off-policy agent, however its config was made."""
+    if cfg.num_atoms > 1:
+        if cfg.algo == "sd3":
             raise ValueError("agent.num_atoms > 1 (a distributional critic) is for ddpg and td3; "
                              "SD3's softmax target needs scalar values (num_atoms = 1)")
-        if not agent.v_min < agent.v_max:
-            raise ValueError(f"agent.v_min = {agent.v_min} must be below agent.v_max = {agent.v_max}")
-    if algo != "ppo" and 0.0 < agent.exploration_noise_max < agent.exploration_noise:
-        raise ValueError(f"agent.exploration_noise_max = {agent.exploration_noise_max} must be 0 (off) "
-                         f"or at least agent.exploration_noise = {agent.exploration_noise}")
-    return agent
+        if not cfg.v_min < cfg.v_max:
+            raise ValueError(f"agent.v_min = {cfg.v_min} must be below agent.v_max = {cfg.v_max}")
+    if 0.0 < cfg.exploration_noise_max < cfg.exploration_noise:
+        raise ValueError(f"agent.exploration_noise_max = {cfg.exploration_noise_max} must be 0 (off) "
+                         f"or at least agent.exploration_noise = {cfg.exploration_noise}")
 
 
 __all__ = ["ALGOS", "OFF_POLICY_ALGOS", "PRESETS", "RETIRED_AGENT_SETTINGS", "RETIRED_PPO_SETTINGS",
            "SD3_ACTION_SELECTIONS",
-           "AgentConfig", "PPOConfig", "agent_config", "preset"]
+           "AgentConfig", "PPOConfig", "agent_config", "check_settings_agree", "preset"]

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rocketland.agents.config import AgentConfig
+from rocketland.agents.config import AgentConfig, check_settings_agree
 from rocketland.agents.networks import Actor, Critic, project_distribution, resolve_precision
 from rocketland.agents.softmax import gaussian_log_density, softmax_operator
 
@@ -54,6 +54,7 @@ class OffPolicyAgent:
 
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig,
                  device: str | torch.device = "cpu", seed: int = 0):
+        check_settings_agree(config)
         self.obs_dim, self.act_dim, self.cfg = int(obs_dim), int(act_dim), config
         self.device = torch.device(device)
         # network initialisation and target noise draw from explicit, seeded generators
@@ -402,9 +403,6 @@ class SD3Agent(OffPolicyAgent):
         super().__init__(obs_dim, act_dim, config, device, seed)
         if config.importance_sampling and config.target_noise <= 0:
             raise ValueError("agent.importance_sampling needs agent.target_noise > 0")
-        if config.num_atoms > 1:
-            raise ValueError("agent.num_atoms > 1 (a distributional critic) is for ddpg and td3; "
-                             "SD3's softmax target needs scalar values (num_atoms = 1)")
         self.actors = [self._make_actor() for _ in range(2)]
         self.critics = [self._make_critic() for _ in range(2)]
         self.actor_targets = [self._target_of(a) for a in self.actors]
