@@ -171,6 +171,34 @@ def test_runs_listed_by_hand_are_grouped_by_configuration(tmp_path):
         report.listed_runs([tmp_path / "z"])
 
 
+def test_policy_files_are_grouped_by_the_algorithm_that_trained_them(tmp_path):
+    def policy(name, algo, seed, imitation=False, curve=False):
+        training = {"algo": algo, "seed": seed, **({"imitation": {"teacher": "guidance"}} if imitation else {})}
+        f = tmp_path / f"{name}.json"
+        f.write_text(json.dumps({"training": training}))
+        if curve:
+            (tmp_path / f"{name}_curve.csv").write_text("kind,env_steps,episodes,value\n")
+        return f
+
+    files = [policy("td3", "td3", 0, curve=True), policy("td3_seed1", "td3", 1),
+             policy("clone", "td3", 0, imitation=True), policy("ppo", "ppo", 2)]
+    runs = report.policy_runs(files)
+    assert [(r.group, r.seed, r.name) for r in runs] == [
+        ("td3", 0, "td3/seed0"), ("td3", 1, "td3/seed1"), ("td3-dagger", 0, "td3-dagger/seed0"),
+        ("ppo", 2, "ppo/seed2")]
+    assert runs[0].policy_file == files[0] and runs[0].metrics_csv is None
+    assert runs[0].curve_csv == tmp_path / "td3_curve.csv" and runs[1].curve_csv is None
+    with pytest.raises(ValueError, match="td3.json and .*again.json are both td3 seed 0"):
+        report.policy_runs([files[0], policy("again", "td3", 0)])
+    with pytest.raises(ValueError, match="listed twice"):
+        report.policy_runs([files[0], files[0]])
+    (tmp_path / "bare.json").write_text("{}")
+    with pytest.raises(ValueError, match="bare.json holds no training record"):
+        report.policy_runs([tmp_path / "bare.json"])
+    with pytest.raises(ValueError, match="not a policy file"):
+        report.policy_runs([tmp_path / "td3_curve.csv"])
+
+
 # --- the sweep, killed and rerun --------------------------------------------------------------
 
 def _descendants(pid: int) -> list[int]:

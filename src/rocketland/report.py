@@ -1,4 +1,4 @@
-"""The statistics report of a sweep (or of any finished runs): every run's final policy
+"""The statistics report of a sweep (or of any finished runs, or of policy files): every run's final policy
 flies the same seeded Table-2 cases, and per group of runs (a recipe with its overrides) the
 C1 rate, mean miss and fuel ratio are given as mean, interquartile mean (IQM) and a 95 %
 stratified-bootstrap interval, computed by rliable (Agarwal et al. 2021).
@@ -57,9 +57,19 @@ LABELS = {"c1_rate": "C1 rate", "miss_m": "mean miss (m)", "fuel_ratio": "fuel /
 class ReportRun:
     name: str       # unique in the report
     group: str
-    run_dir: Path
+    run_dir: Path   # the training run's folder, or the folder of a policy file
     seed: int
     shown_dir: str  # as report.json names it (relative to the sweep folder, for a sweep)
+    policy: Path | None = None       # default: run_dir / "policy.json"
+    curve_csv: Path | None = None    # a condensed curve (NAME_curve.csv) where no metrics.csv is
+
+    @property
+    def policy_file(self) -> Path:
+        return self.policy if self.policy is not None else self.run_dir / "policy.json"
+
+    @property
+    def metrics_csv(self) -> Path | None:
+        return None if self.policy is not None else self.run_dir / "metrics.csv"
 
 
 # ---------------------------------------------------------------------------------------
@@ -123,6 +133,41 @@ def listed_runs(run_dirs: list[str | Path]) -> list[ReportRun]:
         if taken.count(r.name) > 1:
             raise ValueError(f"--runs: two runs of group {r.group} have seed {r.seed} (the same "
                              "run twice?); leave one out")
+    return runs
+
+
+def policy_runs(policy_files: list[str | Path]) -> list[ReportRun]:
+    """Policy files written by ``rocketland train`` or ``export-policy`` (the shipped ones
+    too), grouped by how they were trained: the ``training`` record's algorithm, with
+    ``-dagger`` for an imitation clone. Its learning curve is ``STEM_curve.csv`` beside it,
+    where there is one (``export-policy`` writes it)."""
+    seen: dict[Path, str] = {}
+    runs = []
+    for f in map(Path, policy_files):
+        if f.suffix != ".json":
+            raise ValueError(f"--policies: {f} is not a policy file (NAME.json)")
+        real = f.resolve()
+        if real in seen:
+            raise ValueError(f"--policies: {f} is listed twice (also as {seen[real]})")
+        seen[real] = str(f)
+        try:
+            training = json.loads(f.read_text())["training"]
+            algo, seed = str(training["algo"]), int(training["seed"])
+        except OSError as exc:
+            raise ValueError(f"--policies: cannot read {f}: {exc}") from exc
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"--policies: {f} holds no training record with its algorithm and "
+                             f"seed (a policy file written by rocketland train?): {exc!r}") from exc
+        group = f"{algo}-dagger" if "imitation" in training else algo
+        curve = f.with_name(f"{f.stem}_curve.csv")
+        runs.append(ReportRun(f"{group}/seed{seed}", group, f.parent, seed, str(f), policy=f,
+                              curve_csv=curve if curve.is_file() else None))
+    taken = [r.name for r in runs]
+    for r in runs:
+        if taken.count(r.name) > 1:
+            clash = [x.shown_dir for x in runs if x.name == r.name]
+            raise ValueError(f"--policies: {' and '.join(clash)} are both {r.group} seed {r.seed}; "
+                             "leave one out")
     return runs
 
 
@@ -221,7 +266,7 @@ def build_report(runs: list[ReportRun], *, episodes: int = 100, case_seed: int =
     if not 0 <= bootstrap_seed <= 2**32 - 1:
         raise ValueError(f"--bootstrap-seed must be in [0, {2**32 - 1}], got {bootstrap_seed}")
     require("rliable.library", "rocketland report")  # before any case is flown
-    controllers = [evaluation.load_policy_controller(r.run_dir / "policy.json", name=r.name,
+    controllers = [evaluation.load_policy_controller(r.policy_file, name=r.name,
                                                      policy_env=policy_env) for r in runs]
     cases = evaluation.evaluation_cases(episodes, case_seed)
     result = evaluation.evaluate(controllers, cases, seed=case_seed, progress=progress, workers=workers)
@@ -237,7 +282,7 @@ def build_report(runs: list[ReportRun], *, episodes: int = 100, case_seed: int =
             s = run_scores(entry["summary"])
             rows.append([s[m] for m in METRICS])
             per_run.append({"name": r.name, "group": group, "seed": r.seed, "run_dir": r.shown_dir,
-                            "env_steps": _env_steps(r.run_dir), **s})
+                            "env_steps": _env_steps(r.policy_file), **s})
         table = np.array(rows, dtype=float)
         for j, m in enumerate(METRICS):
             scores[m][group] = table[:, j:j + 1]  # runs x 1 task: each run's score over the cases
@@ -266,9 +311,9 @@ def build_report(runs: list[ReportRun], *, episodes: int = 100, case_seed: int =
     return report, result
 
 
-def _env_steps(run_dir: Path) -> int | None:
+def _env_steps(policy_file: Path) -> int | None:
     try:
-        meta = json.loads((run_dir / "policy.json").read_text())
+        meta = json.loads(policy_file.read_text())
         return int(meta["training"]["env_steps"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -346,16 +391,24 @@ def plot_performance_profile(report: dict[str, Any], path: Path) -> Path:
 
 def write_curves(runs: list[ReportRun], folder: Path) -> dict[str, list[Path]]:
     """Each run's condensed learning curve (``curves/<group>__seed<S>.csv``: mean return per
-    1/50 of its run, every periodic evaluation's C1 rate), by group."""
+    1/50 of its run, every periodic evaluation's C1 rate), by group; a policy file's own
+    ``NAME_curve.csv`` is copied as it is, and a policy without one has no curve."""
+    from rocketland.io import atomic_write_text
     from rocketland.plots import write_learning_curve
 
     folder.mkdir(parents=True, exist_ok=True)
     by_group: dict[str, list[Path]] = {}
     for r in sorted(runs, key=lambda r: (r.group, r.seed)):
-        steps = _env_steps(r.run_dir) or 50
         out = folder / f"{r.group.replace('/', '_')}__seed{r.seed}.csv"
-        by_group.setdefault(r.group, []).append(
-            write_learning_curve(r.run_dir / "metrics.csv", out, bucket_steps=max(1, steps // 50)))
+        if r.metrics_csv is not None:
+            steps = _env_steps(r.policy_file) or 50
+            written = write_learning_curve(r.metrics_csv, out, bucket_steps=max(1, steps // 50))
+        elif r.curve_csv is not None:
+            atomic_write_text(out, r.curve_csv.read_text())
+            written = out
+        else:
+            continue
+        by_group.setdefault(r.group, []).append(written)
     return by_group
 
 

@@ -5,6 +5,8 @@ Examples::
 
     rocketland report --sweep sweeps/ppo                     # writes sweeps/ppo/report/
     rocketland report --runs runs/sd3-s0 runs/sd3-s1 runs/td3-s0 runs/td3-s1 --out report-sd3-td3
+    rocketland report --policies src/rocketland/policies/td3.json policies/td3_seed*.json \
+        src/rocketland/policies/ppo.json policies/ppo_seed*.json --out report-shipped
 """
 
 from __future__ import annotations
@@ -19,15 +21,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                        "IQM and 95 %% bootstrap intervals (rliable)",
         description="Fly every finished run's policy on the same seeded Table-2 cases; per group "
         "(a sweep's recipe with its overrides; for --runs, runs whose configurations differ only in "
-        "the seed) print and write the C1 rate, mean miss and fuel ratio as mean, IQM and 95 %% "
+        "the seed; for --policies, the algorithm of each file's training record) print and write "
+        "the C1 rate, mean miss and fuel ratio as mean, IQM and 95 %% "
         "stratified-bootstrap interval (rliable), a performance profile, learning curves and "
         "report.json. An ordering is stated only where intervals separate. Needs the sweep extra: "
         "pip install 'rocketland[sweep]'.")
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--sweep", metavar="DIR", help="a folder written by rocketland sweep")
     source.add_argument("--runs", nargs="+", metavar="RUN_DIR", help="finished training run directories")
+    source.add_argument("--policies", nargs="+", metavar="FILE.json",
+                        help="policy files with their training record (shipped or exported), "
+                        "grouped by algorithm")
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="report folder (default: DIR/report for --sweep; required with --runs): new, "
+                   help="report folder (default: DIR/report for --sweep; required with --runs and "
+                   "--policies): new, "
                    "empty, or with --force an earlier report, then replaced whole")
     p.add_argument("--force", action="store_true", help="replace an earlier report at --out")
     p.add_argument("--episodes", type=int, default=100, help="cases, in [1, 10000] (default 100)")
@@ -49,8 +56,8 @@ def run(args: argparse.Namespace) -> int:
     from rocketland import report
     from rocketland.sweep import MissingExtra
 
-    if args.runs and args.out is None:
-        raise ValueError("--out is required with --runs")
+    if (args.runs or args.policies) and args.out is None:
+        raise ValueError(f"--out is required with {'--runs' if args.runs else '--policies'}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     missing: list[str] = []
@@ -58,10 +65,14 @@ def run(args: argparse.Namespace) -> int:
         runs, missing = report.sweep_runs(args.sweep)
         out = args.out or report.default_out(args.sweep)
         source = {"sweep": str(args.sweep)}
-    else:
+    elif args.runs:
         runs = report.listed_runs(args.runs)
         out = args.out
         source = {"runs": [str(r) for r in args.runs]}
+    else:
+        runs = report.policy_runs(args.policies)
+        out = args.out
+        source = {"policies": [str(p) for p in args.policies]}
     report.check_out(out, args.force)  # before any case is flown
     if missing:
         print(f"rocketland report: not finished, left out: {', '.join(missing)}", file=sys.stderr)
