@@ -16,7 +16,7 @@ from rocketland.runs import load_checkpoint
 from rocketland.training import Trainer
 
 
-def small_config(algo: str, total_steps: int = 800, **run):
+def small_config(algo: str, total_steps: int = 800, agent=None, **run):
     """Pendulum (200-step episodes), tiny networks, learning from step 200, checkpoint every
     400 steps (a checkpoint cuts running episodes, so it must be longer than one)."""
     run_values = {"env_id": "Pendulum-v1", "total_steps": total_steps, "num_envs": 1,
@@ -26,7 +26,7 @@ def small_config(algo: str, total_steps: int = 800, **run):
     return config_from_dict({"preset": "sb3",
                              "agent": {"hidden_sizes": [32, 32], "learning_starts": 200,
                                        "batch_size": 64, "num_noise_samples": 8,
-                                       "buffer_size": 5000},
+                                       "buffer_size": 5000, **(agent or {})},
                              "run": run_values}, algo)
 
 
@@ -77,11 +77,19 @@ def test_interrupted_and_resumed_run_matches_uninterrupted(tmp_path, algo):
     np.testing.assert_array_equal(load_policy(cut)(obs), load_policy(full)(obs))
 
 
-def test_finished_run_can_be_extended_on_resume(tmp_path):
+@pytest.mark.parametrize("finish_again", [False, True])
+def test_finished_run_can_be_extended_on_resume(tmp_path, finish_again):
+    """Also after a resume at exactly the run's total (to finish a run stopped after its last
+    checkpoint): that resume runs no step, so it must draw nothing from the run's generators
+    (here the mixed exploration noise of the next segment)."""
+    mixed = {"exploration_noise": 0.05, "exploration_noise_max": 0.4}
     full, short = tmp_path / "full", tmp_path / "short"
-    Trainer(small_config("td3", 800), full, progress=False, tensorboard=False).train()
-    Trainer(small_config("td3", 400), short, progress=False, tensorboard=False).train()
+    Trainer(small_config("td3", 800, mixed), full, progress=False, tensorboard=False).train()
+    Trainer(small_config("td3", 400, mixed), short, progress=False, tensorboard=False).train()
+    if finish_again:
+        Trainer.resume(short, progress=False, tensorboard=False).train()
     Trainer.resume(short, total_steps=800, progress=False, tensorboard=False).train()
+    assert curve(short) == curve(full)
     assert_same_weights(final_weights(short), final_weights(full))
 
 

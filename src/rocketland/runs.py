@@ -398,6 +398,7 @@ class RunBase:
 
         self.global_step = 0
         self.segment = 0
+        self.segment_started = False  # whether the envs have started self.segment (see _common_state)
         self.episodes = 0
         self.recent_success: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
         self.recent_return: collections.deque[float] = collections.deque(maxlen=SUCCESS_WINDOW)
@@ -445,7 +446,7 @@ class RunBase:
     def _common_state(self) -> dict[str, Any]:
         """The part of a checkpoint's ``state.json`` every trainer writes."""
         return {
-            "next_segment": self.segment + 1,  # a resumed run starts the next segment
+            "next_segment": self._next_segment(),
             "episodes": self.episodes,
             "num_updates": self.agent.num_updates,
             "num_threads": self.num_threads,
@@ -458,7 +459,7 @@ class RunBase:
             "best_eval": self.best_eval,
             "first_success_mark": self.first_success_mark,
             "csv_offset": self.log.offset(),
-            "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self.segment + 1),
+            "env_reset_seed_next_segment": segment_seed(self.cfg.run.seed, self._next_segment()),
             "rng": {"numpy": self.rng.bit_generator.state, "python": list(random.getstate()),
                     "torch_global": "agent.safetensors:rng.torch_global",
                     "agent_noise": "agent.safetensors:rng.noise_gen"},
@@ -503,8 +504,14 @@ class RunBase:
         """Seconds this run has trained, summed over every process that resumed it."""
         return self.wall_clock_before + time.perf_counter() - self._process_start
 
+    def _next_segment(self) -> int:
+        """The segment a run resumed from a checkpoint written now starts: the next one; for a
+        run resumed at its total (to finish it), which started none, its own."""
+        return self.segment + 1 if self.segment_started else self.segment
+
     def _start_segment(self) -> np.ndarray:
         obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
+        self.segment_started = True
         self.ep_return = np.zeros(self.cfg.run.num_envs)
         self.ep_length = np.zeros(self.cfg.run.num_envs, dtype=np.int64)
         return obs
