@@ -5,8 +5,8 @@ Examples::
 
     rocketland report --sweep sweeps/ppo                     # writes sweeps/ppo/report/
     rocketland report --runs runs/sd3-s0 runs/sd3-s1 runs/td3-s0 runs/td3-s1 --out report-sd3-td3
-    rocketland report --policies src/rocketland/policies/td3.json policies/td3_seed*.json \
-        src/rocketland/policies/ppo.json policies/ppo_seed*.json --out report-shipped
+    cd src/rocketland/policies && rocketland report --out ~/report-shipped \
+        --policies td3.json td3_seed1.json td3_seed2.json ppo.json ppo_seed1.json ppo_seed2.json
 """
 
 from __future__ import annotations
