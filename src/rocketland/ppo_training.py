@@ -107,9 +107,7 @@ class PPOTrainer(RunBase):
         simulates a crash after that many env steps, without a final checkpoint."""
         run, pc = self.cfg.run, self.cfg.agent
         n, steps, dev = run.num_envs, pc.num_steps, self.device
-        # a run resumed at its total (to finish it) takes no step: it draws nothing from the
-        # run's generators, so its final checkpoint extends like an uninterrupted run
-        obs = self._start_segment() if self.global_step < run.total_steps else None
+        obs = self._open_segment()
         buf = {"obs": torch.zeros(steps, n, self.obs_dim, device=dev),
                "actions": torch.zeros(steps, n, self.act_dim, device=dev),
                "logp": torch.zeros(steps, n, device=dev), "values": torch.zeros(steps, n, device=dev),

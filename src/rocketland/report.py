@@ -128,11 +128,18 @@ def listed_runs(run_dirs: list[str | Path]) -> list[ReportRun]:
         for d, config in members:
             seed = int(config["run"]["seed"])
             runs.append(ReportRun(f"{group}/seed{seed}", group, d, seed, str(d)))
+    return _refuse_repeated_seeds(runs, "--runs")
+
+
+def _refuse_repeated_seeds(runs: list[ReportRun], flag: str) -> list[ReportRun]:
+    """``runs``, refused with a ValueError naming both where two of a group share a seed
+    (the same run twice, or two runs the report cannot tell apart)."""
     taken = [r.name for r in runs]
     for r in runs:
         if taken.count(r.name) > 1:
-            raise ValueError(f"--runs: two runs of group {r.group} have seed {r.seed} (the same "
-                             "run twice?); leave one out")
+            clash = [x.shown_dir for x in runs if x.name == r.name]
+            raise ValueError(f"{flag}: {' and '.join(clash)} are both {r.group} seed {r.seed}; "
+                             "leave one out")
     return runs
 
 
@@ -162,13 +169,7 @@ def policy_runs(policy_files: list[str | Path]) -> list[ReportRun]:
         curve = f.with_name(f"{f.stem}_curve.csv")
         runs.append(ReportRun(f"{group}/seed{seed}", group, f.parent, seed, str(f), policy=f,
                               curve_csv=curve if curve.is_file() else None))
-    taken = [r.name for r in runs]
-    for r in runs:
-        if taken.count(r.name) > 1:
-            clash = [x.shown_dir for x in runs if x.name == r.name]
-            raise ValueError(f"--policies: {' and '.join(clash)} are both {r.group} seed {r.seed}; "
-                             "leave one out")
-    return runs
+    return _refuse_repeated_seeds(runs, "--policies")
 
 
 # ---------------------------------------------------------------------------------------

@@ -509,6 +509,15 @@ class RunBase:
         run resumed at its total (to finish it), which started none, its own."""
         return self.segment + 1 if self.segment_started else self.segment
 
+    def _open_segment(self) -> np.ndarray | None:
+        """The first observation of the segment ``train`` starts with; None for a run resumed
+        at its total (to finish it): it takes no step, so it starts no segment and draws
+        nothing from the run's generators, and its final checkpoint extends like an
+        uninterrupted run."""
+        if self.global_step >= self.cfg.run.total_steps:
+            return None
+        return self._start_segment()
+
     def _start_segment(self) -> np.ndarray:
         obs, _ = self.envs.reset(seed=segment_seed(self.cfg.run.seed, self.segment))
         self.segment_started = True

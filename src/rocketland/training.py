@@ -223,9 +223,7 @@ class Trainer(RunBase):
                 self.agent, self.cfg, self.buffer, progress=self.progress)
             self._run_eval()  # the cloned policy, at env step 0 of RL
             self.imitation_record["eval"] = dict(self.last_eval)
-        # a run resumed at its total (to finish it) takes no step: it draws nothing from the
-        # run's generators, so its final checkpoint extends like an uninterrupted run
-        obs = self._start_segment() if self.global_step < run.total_steps else None
+        obs = self._open_segment()
         bar = None
         if self.progress:
             from tqdm import tqdm
