@@ -30,9 +30,9 @@ from rocketland.rollout import fly_first_episodes
 
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
 REWARD_TERMS = TERM_NAMES  # the paper's six, then the training terms (off by default)
-# "ppo" and "td3" learned alone; the "-dagger" files are imitation clones of the guidance baseline
+# "sd3", "td3", "ddpg" and "ppo" learned alone; the "-dagger" files are imitation clones of the guidance baseline
 # (configs/imitation/), a named baseline, not learning alone
-SHIPPED_POLICIES = ("ppo", "td3", "ddpg", "sd3-dagger", "td3-dagger", "ddpg-dagger")
+SHIPPED_POLICIES = ("sd3", "td3", "ddpg", "ppo", "sd3-dagger", "td3-dagger", "ddpg-dagger")
 IMITATION_MARK = "-dagger"  # suffix of a controller whose policy file records a teacher
 CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"

@@ -14,7 +14,7 @@ def add_parser(subparsers) -> None:
                     "full 6-DOF environment; print the paper's Tables 4-5 beside ours; write "
                     "results.json, results.csv, trajectories.npz and the figures to --out.")
     p.add_argument("--controller", action="append", metavar="NAME",
-                   help="ppo, td3, ddpg (learned alone), sd3-dagger, td3-dagger, ddpg-dagger (imitation clones "
+                   help="sd3, td3, ddpg, ppo (learned alone), sd3-dagger, td3-dagger, ddpg-dagger (imitation clones "
                         "of the guidance) or gfold (guidance baseline); repeatable. Default: every "
                         "shipped controller")
     p.add_argument("--policy", action="append", metavar="PATH", default=[],

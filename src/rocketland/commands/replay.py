@@ -27,7 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="an evaluation's output directory (results.json + trajectories.npz)")
     p.add_argument("--controller", metavar="NAME",
                    help="with --results: which of its controllers (needed when it holds several); "
-                        "without: fly ppo, td3, ddpg, sd3-dagger, td3-dagger, ddpg-dagger (shipped policies) "
+                        "without: fly sd3, td3, ddpg, ppo, sd3-dagger, td3-dagger, ddpg-dagger (shipped policies) "
                         "or gfold (guidance baseline)")
     p.add_argument("--policy", metavar="PATH", help="fly a policy.json (or its run directory)")
     p.add_argument("--case", type=int, default=0, help="case index (default 0)")
