@@ -75,8 +75,12 @@ def plot_trajectories(result, path: Path) -> Path:
 def plot_landing_points(result, path: Path) -> Path:
     """Fig. 5: landing points over the +-10 m (C1) and +-5 m zones."""
     names = list(result.controllers)
-    fig, axes = _figure(1, len(names), figsize=(4.2 * len(names), 4.2), squeeze=False)
-    for ax, name in zip(axes[0], names, strict=True):
+    cols = min(len(names), 4)  # rows of four panels: eight controllers side by side are unreadable
+    rows = -(-len(names) // cols)
+    fig, axes = _figure(rows, cols, figsize=(4.2 * cols, 4.2 * rows), squeeze=False)
+    for ax in axes.flat[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.flat, names, strict=False):
         recs = result.controllers[name]["episodes"]
         pts = np.array([r["landing_point"] for r in recs])
         ok = np.array([r["success"] for r in recs])
