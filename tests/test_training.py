@@ -356,3 +356,13 @@ def test_off_policy_record_notes_the_first_evaluation_at_95_percent(tmp_path):
     assert state["first_success_mark"] == trainer.first_success_mark
     record = training_record(trainer.cfg, 1200, 3, 0, 1.0, {}, {}, state)
     assert record["first_eval_at_95"]["env_steps"] == 800
+
+
+def test_n_step_run_learning_from_the_first_step_waits_for_its_first_transitions(tmp_path):
+    """learning_starts = 0 with 4-step returns: the first transitions leave the n-step window
+    only after 4 vector steps, so the updates due before then are skipped instead of sampling
+    an empty buffer (this raised before), and the run still learns."""
+    cfg = small_config("td3", 400, agent={"learning_starts": 0, "n_step": 4})
+    Trainer(cfg, tmp_path / "run", progress=False, tensorboard=False).train()
+    updates = json.loads((tmp_path / "run" / "policy.json").read_text())["training"]["gradient_updates"]
+    assert 0 < updates <= 400 - 3  # one per env step, none in the first three

@@ -253,9 +253,10 @@ class Trainer(RunBase):
             self.ep_length += 1
             for i in np.flatnonzero(terminated | truncated):
                 self._finish_episode(int(i), infos)
-            # 4. learn
+            # 4. learn (none while the buffer is empty: with n-step returns the first
+            # transitions arrive n vector steps in, later than learning_starts = 0)
             for _ in range(updates_due(agent_cfg.updates_per_step, agent_cfg.learning_starts,
-                                       self.global_step, n)):
+                                       self.global_step, n) if len(self.buffer) else 0):
                 metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng),
                                             **self._teacher_terms())
             # 5. log, evaluate, checkpoint
