@@ -9,9 +9,10 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	# torch first, pinned: on these machines torch==2.13.0 resolves to a local CPU wheel
-	# (pyproject.toml asks for torch>=2.4,<3; a bare range would pull a multi-GB CUDA build).
-	$(BIN)/python -m pip install --quiet "torch==2.13.0"
+	# torch first, in a range that resolves to the CPU wheel here (2.13.0+cpu): the newest
+	# torch these registries hold, 2.14.1, is the CUDA build with ~2 GB of nvidia wheels, which
+	# pyproject.toml's torch>=2.4,<3 alone would pick.
+	$(BIN)/python -m pip install --quiet "torch>=2.4,<2.14"
 	$(BIN)/python -m pip install --quiet -e ".[dev,sweep]"
 	# compile the Numba kernels into their on-disk cache once, here, not in every process of
 	# the first evaluation (src/rocketland/warmup.py)
