@@ -253,10 +253,11 @@ class Trainer(RunBase):
             self.ep_length += 1
             for i in np.flatnonzero(terminated | truncated):
                 self._finish_episode(int(i), infos)
-            # 4. learn (none while the buffer is empty: with n-step returns the first
-            # transitions arrive n vector steps in, later than learning_starts = 0)
-            for _ in range(updates_due(agent_cfg.updates_per_step, agent_cfg.learning_starts,
-                                       self.global_step, n) if len(self.buffer) else 0):
+            # 4. learn; none while the buffer is still empty (with n-step returns the first
+            # transitions leave the window n vector steps in, which learning_starts may precede)
+            due = updates_due(agent_cfg.updates_per_step, agent_cfg.learning_starts,
+                              self.global_step, n)
+            for _ in range(due if len(self.buffer) else 0):
                 metrics = self.agent.update(self.buffer.sample(agent_cfg.batch_size, self.rng),
                                             **self._teacher_terms())
             # 5. log, evaluate, checkpoint
