@@ -17,6 +17,7 @@ from rocketland.envs import ENV_ID, LandingConfig, RocketLandingEnv, make_vector
 from rocketland.envs.config import TOUCHDOWN_SPEED, TRACKING_DECELERATION
 from rocketland.envs.reward import tracking_term
 from rocketland.envs.task import LandingTask
+from rocketland.physics import initial_state
 from rocketland.physics.constants import STANDARD_GRAVITY
 
 FLAT_VACUUM = {"drag": False, "earth_rotation": False, "gravity": "uniform"}
@@ -495,6 +496,27 @@ def test_attitude_target_tilts_toward_the_field_within_its_limit():
     np.testing.assert_allclose(target[1], d / np.linalg.norm(d), rtol=1e-12)
     assert np.degrees(np.arccos(target[2, 1])) == pytest.approx(limit, abs=1e-9)
     assert target[2, 0] < 0 and abs(target[2, 2]) < 1e-12
+
+
+@pytest.mark.parametrize("box_scale", [1.0, 1.5])
+def test_start_states_are_uniform_draws_of_the_box_packed_by_initial_state(box_scale):
+    """sample_start's short form (low + (high - low) * u, no checks) against rng.uniform over
+    the box and initial_state, from generators in the same state: equal bit for bit."""
+    task = LandingTask(LandingConfig())
+    init = task.config.initial
+    lows, highs = init.lows_highs()
+    centre, half = 0.5 * (lows + highs), 0.5 * (highs - lows)
+    lows, highs = centre - box_scale * half, centre + box_scale * half
+    for seed in range(200):
+        rng, reference = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(3):
+            state, low = task.sample_start(rng, box_scale)
+            x, z, vx, vz, phi, psi = reference.uniform(lows, highs)
+            expected = initial_state([x, init.altitude, z], [vx, init.vy, vz],
+                                     euler_deg=[phi, psi, init.roll_deg],
+                                     angular_velocity=init.angular_velocity, mass=init.mass)
+            assert not low
+            np.testing.assert_array_equal(state, expected)
 
 
 def test_low_start_curriculum_is_off_by_default_and_draws_consistent_low_starts():

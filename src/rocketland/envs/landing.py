@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rocketland.envs import fast_single
+from rocketland.envs import compiled
 from rocketland.envs.config import LandingConfig
 from rocketland.envs.disturbances import DisturbanceBatch
 from rocketland.envs.reward import TERM_NAMES
@@ -86,9 +86,10 @@ class RocketLandingEnv(gym.Env):
     propellant left, which a dry-mass error does not change), and every step runs through
     the batched task.
 
-    A step on which the episode goes on is one compiled call (:mod:`rocketland.envs.fast_single`);
-    the step that ends it runs through the batched :class:`~rocketland.envs.task.LandingTask`
-    the vector env uses. Transitions equal the vector env's (tested bit for bit).
+    A step on which the episode goes on or ends in the air is one compiled call
+    (:mod:`rocketland.envs.compiled`); a touchdown step runs through the batched
+    :class:`~rocketland.envs.task.LandingTask`. Transitions equal the task's and the vector
+    env's (tested bit for bit).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -105,7 +106,7 @@ class RocketLandingEnv(gym.Env):
         bound = self.task.obs_bound
         self.observation_space = spaces.Box(-bound, bound, (self.task.obs_dim,), np.float32)
         self._params = self.task.model.params
-        self._constants = fast_single.pack_constants(self.config, float(bound))
+        self._constants = compiled.pack_constants(self.config, float(bound))
         # the compiled step knows the extended and paper observations; "field" steps go
         # through the task (same transitions, slower)
         self._fast = self.config.observation != "field" and not self.config.disturbances.on
@@ -148,7 +149,7 @@ class RocketLandingEnv(gym.Env):
             return self._observe(self._state)[0], self._info()
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
         euler_deg = np.empty(3)
-        fast_single.observe_reset(state, self._constants, obs, euler_deg)
+        compiled.observe_reset(state, self._constants, obs, euler_deg)
         return obs, self._fast_info(state, euler_deg)
 
     def step(self, action):
@@ -168,11 +169,11 @@ class RocketLandingEnv(gym.Env):
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
         terms = np.empty(len(TERM_NAMES))
         euler_deg = np.empty(3)
-        code = fast_single.step_single(state, a, self._steps, self._params, self._constants,
+        code = compiled.step_single(state, a, self._steps, self._params, self._constants,
                                        nxt, obs, terms, euler_deg)
-        if code == fast_single.INVALID_ACTION:
+        if code == compiled.INVALID_ACTION:
             raise ValueError("action must be finite (no NaN or inf); allowed range [-1, 1]")
-        if code != fast_single.FLYING:
+        if code == compiled.NEEDS_TASK:
             return self._task_step(a)
         mass_before = state[13]
         self._state = nxt[None, :]
@@ -185,7 +186,11 @@ class RocketLandingEnv(gym.Env):
         info = self._fast_info(nxt, euler_deg)
         info["reward_terms"] = dict(zip(TERM_NAMES, values, strict=True))
         info["propellant_used_step"] = float(mass_before - nxt[13])
-        return obs, sum(values), False, False, info
+        if code != compiled.FLYING:  # an end in the air (a touchdown goes through the task)
+            self._ended = END_REASONS[code]
+            info.update(success=False, success_5m=False, end_reason=self._ended,
+                        landing_point=np.array([nxt[0], nxt[2]]), touchdown_velocity=nxt[3:6].copy())
+        return obs, sum(values), code != compiled.FLYING, False, info
 
     def _task_step(self, a: np.ndarray):
         """The step through the batched task (touchdown or another end of the episode)."""

@@ -21,7 +21,8 @@ from rocketland.envs.config import (
 )
 from rocketland.envs.reward import unit_rows, velocity_target_cosine
 from rocketland.physics import initial_state
-from rocketland.physics.frames import quat_to_euler, quat_to_matrix
+from rocketland.physics.dynamics import STATE_DIM
+from rocketland.physics.frames import euler_to_quat, quat_to_euler, quat_to_matrix
 
 ACTION_DIM = 3
 EXTENDED_OBS_DIM = 24
@@ -93,7 +94,9 @@ class LandingTask:
         if box_scale != 1.0:
             centre, half = 0.5 * (lows + highs), 0.5 * (highs - lows)
             lows, highs = centre - box_scale * half, centre + box_scale * half
-        x, z, vx, vz, phi, psi = rng.uniform(lows, highs)
+        # rng.uniform(lows, highs) draws low + (high - low) * u from the same doubles u; this
+        # form skips its broadcasting (30 us a call), a third of a reset (tested equal)
+        x, z, vx, vz, phi, psi = lows + (highs - lows) * rng.random(6)
         init = self.config.initial
         y, vy = init.altitude, init.vy
         low = bool(init.low_start_fraction > 0.0 and rng.uniform() < init.low_start_fraction)
@@ -101,8 +104,12 @@ class LandingTask:
             y = rng.uniform(*init.low_start_altitude)
             x, z = x * y / init.altitude, z * y / init.altitude
             vy = -rng.uniform(*init.low_start_speed_factor) * np.sqrt(2.0 * LOW_START_DECELERATION * y)
-        state = initial_state([x, y, z], [vx, vy, vz], euler_deg=[phi, psi, init.roll_deg],
-                              angular_velocity=init.angular_velocity, mass=init.mass)
+        # initial_state's arithmetic without its checks (the box and the config are checked)
+        state = np.empty(STATE_DIM)
+        state[0:6] = x, y, z, vx, vy, vz
+        state[6:10] = euler_to_quat(*np.radians(np.array([phi, psi, init.roll_deg])))
+        state[10:13] = init.angular_velocity
+        state[13] = init.mass
         return state, low
 
     def state_from_dict(self, spec: dict) -> np.ndarray:

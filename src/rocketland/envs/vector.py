@@ -10,9 +10,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from rocketland.envs import compiled
 from rocketland.envs.config import LandingConfig
 from rocketland.envs.disturbances import DisturbanceBatch
+from rocketland.envs.reward import TERM_NAMES
 from rocketland.envs.task import ACTION_DIM, END_REASONS, LandingTask, validate_actions
+
+_REASON_NAMES = np.array(END_REASONS, dtype=object)
 
 
 class RocketLandingVectorEnv(VectorEnv):
@@ -28,6 +32,11 @@ class RocketLandingVectorEnv(VectorEnv):
     ``success_5m``, ``end_reason`` (strings; "" while flying, "time_limit" on truncation),
     ``landing_point``, ``touchdown_velocity``, ``episode_return``, ``episode_length`` and
     ``propellant_used``, valid where the episode ended, and ``reward_terms`` every step.
+
+    A step is one compiled call over the rows (:func:`rocketland.envs.compiled.step_rows`);
+    the rows that touch down that step (and, with the ``"field"`` observation or any
+    disturbance on, every row) run through :class:`~rocketland.envs.task.LandingTask`, the
+    reference the compiled step equals bit for bit.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -49,6 +58,10 @@ class RocketLandingVectorEnv(VectorEnv):
                       if self.config.disturbances.on else None)
         if seed is not None:
             self._seed(seed)
+        # the compiled step knows the extended and paper observations and the nominal task
+        self._compiled = self.config.observation != "field" and self._dist is None
+        self._params = self.task.model.params
+        self._constants = compiled.pack_constants(self.config, float(bound))
         n = self.num_envs
         self._states = np.zeros((n, 14))
         self._states[:, 6] = 1.0
@@ -94,25 +107,30 @@ class RocketLandingVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         a = validate_actions(actions, self.num_envs)
         start_mass = self.config.initial.mass
-        nxt, reward, terms, terminated, outcome = self.task.step(self._states, a, self._steps, self._dist)
+        if self._compiled:
+            nxt, reward, terms, terminated, success, success_5m, reasons, obs = self._step_compiled(a)
+        else:
+            nxt, reward, terms, terminated, outcome = self.task.step(self._states, a, self._steps, self._dist)
+            success, success_5m, reasons = outcome["success"], outcome["success_5m"], outcome["end_reason"]
         self._states = nxt
         self._prev = np.clip(a, -1.0, 1.0)
         self._steps += 1
         self._returns += reward
         # as gymnasium's TimeLimit: truncated can be set together with terminated
         truncated = self._steps >= self.config.max_episode_steps
-        obs = self._observe(nxt, outcome["euler"])
+        if not self._compiled:
+            obs = self._observe(nxt, outcome["euler"])
         done = terminated | truncated
-        reasons = outcome["end_reason"].copy()
+        reasons = reasons.copy()
         reasons[truncated & ~terminated] = END_REASONS.index("time_limit")
         info: dict[str, Any] = {
             "reward_terms": terms,
-            "success": outcome["success"],
-            "success_5m": outcome["success_5m"],
-            "end_reason": np.array([END_REASONS[k] for k in reasons], dtype=object),
+            "success": success,
+            "success_5m": success_5m,
+            "end_reason": _REASON_NAMES[reasons],
             "end_code": reasons,
             "curriculum_start": self._low_start.copy(),
-            "landing_point": nxt[:, [0, 2]].copy(),
+            "landing_point": nxt[:, [0, 2]],
             "touchdown_velocity": nxt[:, 3:6].copy(),
             "episode_return": self._returns.copy(),
             "episode_length": self._steps.copy(),
@@ -121,10 +139,39 @@ class RocketLandingVectorEnv(VectorEnv):
         if np.any(done):
             info["final_obs"] = obs.copy()
             info["_final_obs"] = done.copy()
-            for i in np.flatnonzero(done):
+            rows = np.flatnonzero(done)
+            for i in rows:
                 self._reset_one(int(i))
-            obs = self._observe(self._states)
+            if self._compiled:
+                compiled.observe_rows(self._states, rows, self._constants, obs)
+            else:
+                obs = self._observe(self._states)
         return obs, reward.astype(np.float64), terminated, truncated, info
+
+    def _step_compiled(self, a: np.ndarray):
+        """:meth:`LandingTask.step` and the observation, through the compiled step; the rows
+        it leaves (touchdowns, diverged states, tilts at the limit) through the task."""
+        n = self.num_envs
+        nxt = np.empty((n, 14))
+        obs = np.empty((n, self.task.obs_dim), dtype=np.float32)
+        terms = np.empty((len(TERM_NAMES), n))
+        reward = np.empty(n)
+        codes = np.empty(n, dtype=np.int64)
+        a = np.ascontiguousarray(a)
+        compiled.step_rows(self._states, a, self._steps, self._params, self._constants,
+                           nxt, obs, terms, reward, codes)
+        success = np.zeros(n, dtype=bool)
+        success_5m = np.zeros(n, dtype=bool)
+        rows = np.flatnonzero(codes == compiled.NEEDS_TASK)
+        reasons = np.maximum(codes, 0)
+        if rows.size:
+            t_nxt, t_reward, t_terms, _, t_out = self.task.step(self._states[rows], a[rows], self._steps[rows])
+            nxt[rows], reward[rows], reasons[rows] = t_nxt, t_reward, t_out["end_reason"]
+            success[rows], success_5m[rows] = t_out["success"], t_out["success_5m"]
+            for k, name in enumerate(TERM_NAMES):
+                terms[k, rows] = t_terms[name]
+            obs[rows] = self.task.observe(t_nxt, np.clip(a[rows], -1.0, 1.0), t_out["euler"])
+        return nxt, reward, dict(zip(TERM_NAMES, terms, strict=True)), reasons != 0, success, success_5m, reasons, obs
 
     @property
     def states(self) -> np.ndarray:

@@ -1,5 +1,6 @@
-"""The single env's compiled step (rocketland.envs.fast_single) against the vector env: the same
-transitions, bit for bit, over whole episodes, for every way an episode can end."""
+"""The compiled step (rocketland.envs.compiled) of the single env and of the vector env against
+the task's NumPy step: the same transitions, bit for bit, over whole episodes, for every way an
+episode can end."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 import rocketland  # noqa: F401
-from rocketland.envs import END_REASONS, ENV_ID, LandingConfig, LandingTask, RocketLandingVectorEnv, fast_single
+from rocketland.envs import END_REASONS, ENV_ID, LandingConfig, LandingTask, RocketLandingVectorEnv, compiled
 from rocketland.envs import task as task_module
 
 N = 3
@@ -41,11 +42,37 @@ CASES = {
 }
 
 
+def _task_vector_env(config: LandingConfig, seed: int) -> RocketLandingVectorEnv:
+    """The vector env with every row stepped by LandingTask (the reference)."""
+    venv = RocketLandingVectorEnv(N, seed=seed, config=config)
+    venv._compiled = False
+    return venv
+
+
+def _assert_same_step(got, expected):
+    (obs, rew, term, trunc, info), (eobs, erew, eterm, etrunc, einfo) = got, expected
+    np.testing.assert_array_equal(obs, eobs)
+    np.testing.assert_array_equal(rew, erew)
+    np.testing.assert_array_equal(term, eterm)
+    np.testing.assert_array_equal(trunc, etrunc)
+    assert list(info) == list(einfo)
+    for key, value in einfo.items():
+        if key == "reward_terms":
+            assert list(info[key]) == list(value)
+            for name, term_value in value.items():
+                np.testing.assert_array_equal(info[key][name], term_value, err_msg=name)
+        else:
+            np.testing.assert_array_equal(info[key], value, err_msg=key)
+
+
 def _compare(kwargs: dict, steps: int, seed: int) -> set[str]:
     config = LandingConfig.from_kwargs(**kwargs)
-    venv = RocketLandingVectorEnv(N, seed=seed, config=config)
+    compiled_venv = RocketLandingVectorEnv(N, seed=seed, config=config)
+    assert compiled_venv._compiled == (config.observation != "field")
+    venv = _task_vector_env(config, seed)
     singles = [gym.make(ENV_ID, config=config, max_episode_steps=config.max_episode_steps) for _ in range(N)]
     vobs, _ = venv.reset()
+    np.testing.assert_array_equal(compiled_venv.reset()[0], vobs)
     for i, env in enumerate(singles):
         obs, info = env.reset(seed=seed + i)
         np.testing.assert_array_equal(obs, vobs[i])
@@ -56,7 +83,10 @@ def _compare(kwargs: dict, steps: int, seed: int) -> set[str]:
     for _ in range(steps):
         actions = rng.uniform(-1.3, 1.3, size=(N, 3))  # some outside the box: clipped alike
         before = venv.states
-        vobs, vrew, vterm, vtrunc, vinfo = venv.step(actions)
+        expected = venv.step(actions)
+        _assert_same_step(compiled_venv.step(actions), expected)
+        np.testing.assert_array_equal(compiled_venv.states, venv.states)
+        vobs, vrew, vterm, vtrunc, vinfo = expected
         for i, env in enumerate(singles):
             obs, reward, terminated, truncated, info = env.step(actions[i])
             assert (terminated, truncated) == (bool(vterm[i]), bool(vtrunc[i]))
@@ -95,17 +125,45 @@ def test_single_env_steps_equal_the_vector_env(case):
         assert case in reasons, f"{case} never happened: {sorted(reasons)}"
 
 
+AIRBORNE_ENDS = ("tilt_limit", "out_of_bounds", "tumbling", "out_of_propellant", "flight_time_limit")
+
+
+@pytest.mark.parametrize("case", AIRBORNE_ENDS)
+def test_ends_in_the_air_are_finished_by_the_compiled_step(case, monkeypatch):
+    """Only touchdowns and diverged states go through the task: an episode that ends in the
+    air is the compiled step's, whole."""
+    kwargs, steps = CASES[case]
+    venv = RocketLandingVectorEnv(N, seed=11, **kwargs)
+    ends_through_task = []
+    task_step = venv.task.step
+
+    def spy(*args, **kw):
+        out = task_step(*args, **kw)
+        ends_through_task.extend(END_REASONS[k] for k in out[4]["end_reason"])
+        return out
+
+    monkeypatch.setattr(venv.task, "step", spy)
+    venv.reset()
+    rng = np.random.default_rng(11)
+    seen = set()
+    for _ in range(steps):
+        *_, info = venv.step(rng.uniform(-1.3, 1.3, size=(N, 3)))
+        seen.update(info["end_reason"][info["end_code"] != 0])
+    assert case in seen
+    assert not set(ends_through_task) & set(AIRBORNE_ENDS), ends_through_task
+
+
 def test_every_end_reason_is_covered_by_the_cases():
     assert set(END_REASONS[1:]) <= set(CASES)
 
 
 def test_compiled_observation_uses_the_task_scales():
-    np.testing.assert_array_equal(fast_single._POS, task_module.POSITION_SCALE)
-    np.testing.assert_array_equal(fast_single._VEL, task_module.VELOCITY_SCALE)
-    np.testing.assert_array_equal(fast_single._FINE_POS, task_module.FINE_POSITION_SCALE)
-    np.testing.assert_array_equal(fast_single._FINE_VEL, task_module.FINE_VELOCITY_SCALE)
-    assert fast_single._RATE == task_module.RATE_SCALE
-    assert fast_single._RAD2DEG == np.degrees(1.0)
+    np.testing.assert_array_equal(compiled._POS, task_module.POSITION_SCALE)
+    np.testing.assert_array_equal(compiled._VEL, task_module.VELOCITY_SCALE)
+    np.testing.assert_array_equal(compiled._FINE_POS, task_module.FINE_POSITION_SCALE)
+    np.testing.assert_array_equal(compiled._FINE_VEL, task_module.FINE_VELOCITY_SCALE)
+    assert compiled._RATE == task_module.RATE_SCALE
+    assert compiled._RAD2DEG == np.degrees(1.0)
 
 
 def test_invalid_actions_raise_and_leave_the_state():

@@ -1,24 +1,26 @@
-"""One compiled call per step for a single rocket: the hot path of :class:`RocketLandingEnv`.
+"""One compiled call per step per rocket: the hot path of both envs.
 
 :class:`~rocketland.envs.task.LandingTask` works on (N, 14) arrays with NumPy, which costs
-tens of microseconds of array overhead per step whatever N is; for N = 1 that overhead is the
-whole step. :func:`step_single` does the same arithmetic for one rocket in one Numba call:
-action clip, control mapping, the RK4 step (the very :func:`~rocketland.physics.kernels.rk4_step`
-the batched kernels call), the Euler angles, the failure checks, the observation and the
-reward terms.
+hundreds of microseconds of array overhead per step whatever N is; for one rocket that
+overhead is the whole step, and for a few hundred it is most of it. :func:`step_single` does
+the same arithmetic for one rocket in one Numba call: action clip, control mapping, the RK4
+step (the very :func:`~rocketland.physics.kernels.rk4_step` the batched kernels call), the
+Euler angles, the end checks, the observation and the reward terms. :func:`step_rows` runs it
+over the rows of a batch (the vector env), :func:`observe_rows` observes start states.
 
-It only finishes steps on which the episode goes on. Where the rocket touches the ground, the
-integrated state diverges (non-finite or beyond the task's numerical envelope), or
-any end condition holds (or is within 1e-9 deg of the tilt limit), it returns
-:data:`NEEDS_TASK` and the caller runs that step through :meth:`LandingTask.step` itself, so
-touchdown location, landing judgement, failure prices and terminal reward terms have one
-implementation. Every other step reproduces the task's transition operation by operation, in
-the same order (``0 + t0 + t1 + ...`` for the reward, ``-0.0`` for an unpaid failure price,
-division by the same scales): states, observations and reward terms are bit-identical to the
-vector env's on this machine (``tests/test_fast_single.py``). NumPy and Numba call the
-platform's libm for the transcendental functions (exp, sin, atan2, ...); on a build of NumPy
-that dispatches these to its own SIMD routines they can differ by an ulp (~1e-16 relative),
-which leaves the physics state, and so the episode, unchanged (the state never reads them).
+It finishes the steps on which the episode goes on and those that end it in the air (an end
+condition of ``config.failure``, priced by ``reward.fail`` and graded by the ``terminal``
+term). Where the rocket touches the ground, the integrated state diverges (non-finite or
+beyond the task's numerical envelope), or the tilt is within 1e-9 deg of its limit, it
+returns :data:`NEEDS_TASK` and the caller runs that step through :meth:`LandingTask.step`
+itself, so touchdown location and landing judgement have one implementation. Every step it
+finishes reproduces the task's transition operation by operation, in the same order
+(``0 + t0 + t1 + ...`` for the reward, ``-0.0`` for an unpaid failure price, division by the
+same scales): states, observations and reward terms are bit-identical to the task's on this
+machine (``tests/test_compiled_step.py``). NumPy and Numba call the platform's libm for the
+transcendental functions (exp, sin, atan2, ...); on a build of NumPy that dispatches these to
+its own SIMD routines they can differ by an ulp (~1e-16 relative), which leaves the physics
+state, and so the episode, unchanged (the state never reads them).
 
 Numba's on-disk cache (``cache=True``) of this module is keyed by this file alone, yet its
 machine code holds the kernels it calls inlined; and a stale copy loaded first also shadows
@@ -36,6 +38,7 @@ import numpy as np
 from numba import njit
 
 from rocketland.envs.config import (
+    END_REASONS,
     HORIZONTAL_MIN_TIME,
     INCOME_RELATIVE,
     INCOME_SPEED_FLOOR,
@@ -43,14 +46,20 @@ from rocketland.envs.config import (
     TRACKING_DECELERATION,
     LandingConfig,
 )
+from rocketland.envs.reward import failure_price
 from rocketland.envs.task import ENVELOPE_POSITION, ENVELOPE_RATE, ENVELOPE_VELOCITY
 from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.kernels import rk4_step
 
-# return codes of step_single
+# return codes of step_single: an END_REASONS index (0: flying on) or one of these
 INVALID_ACTION = -1
-FLYING = 0
-NEEDS_TASK = 1
+NEEDS_TASK = -2
+FLYING = END_REASONS.index("")
+R_FLIGHT_TIME = END_REASONS.index("flight_time_limit")
+R_PROPELLANT = END_REASONS.index("out_of_propellant")
+R_TUMBLING = END_REASONS.index("tumbling")
+R_BOUNDS = END_REASONS.index("out_of_bounds")
+R_TILT = END_REASONS.index("tilt_limit")
 
 TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the task
 
@@ -61,10 +70,11 @@ TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the tas
  C_TRACKING, C_TRACKING_REWARD, C_TR_A, C_TR_VTD, C_TR_VTD2, C_TR_2A, C_TR_RATIO, C_TR_MIN_TIME,
  C_TR_CAP, C_TR_W, C_TR_FLOOR, C_TR_RELATIVE, C_USES_FIELD,
  C_ATT_TILT, C_ATT_RATE, C_ATT_TAU, C_ATT_TAN, C_GRAVITY,
- C_PAPER_OBS, C_OBS_BOUND, C_TR_CAP_OFFSET) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22,
-                              23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39,
-                              40, 41, 42, 43, 44)
-C_SIZE = 45
+ C_PAPER_OBS, C_OBS_BOUND, C_TR_CAP_OFFSET,
+ C_TERM_VELOCITY, C_TERM_POSITION, C_TD_BONUS, C_TD_WEIGHT, C_FAIL_PRICE) = (
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29,
+    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49)
+C_SIZE = C_FAIL_PRICE + len(END_REASONS)  # the failure price of each end reason
 
 
 def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
@@ -113,6 +123,11 @@ def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
     c[C_GRAVITY] = STANDARD_GRAVITY
     c[C_PAPER_OBS] = 1.0 if config.observation == "paper" else 0.0
     c[C_OBS_BOUND] = obs_bound
+    c[C_TERM_VELOCITY] = rw.terminal_velocity
+    c[C_TERM_POSITION] = rw.terminal_position
+    c[C_TD_BONUS] = rw.touchdown_bonus
+    c[C_TD_WEIGHT] = rw.touchdown_horizontal_weight
+    c[C_FAIL_PRICE:C_FAIL_PRICE + len(END_REASONS)] = failure_price(rw, np.arange(len(END_REASONS)))
     return c
 
 
@@ -244,10 +259,12 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
     """One control period of one rocket (see the module docstring).
 
     ``state`` (14,), ``action`` (3,) float64, ``steps_done`` periods already flown; ``p`` the
-    model's packed parameters, ``c`` :func:`pack_constants`. Writes ``nxt`` (14,), and on
-    :data:`FLYING` also ``obs`` (float32), ``terms`` (9, in the order of
-    :data:`rocketland.envs.reward.TERM_NAMES`, the order the task sums them in) and
-    ``euler_deg`` (3,). Returns :data:`INVALID_ACTION`, :data:`FLYING` or :data:`NEEDS_TASK`.
+    model's packed parameters, ``c`` :func:`pack_constants`. Writes ``nxt`` (14,), and unless
+    it returns :data:`INVALID_ACTION` or :data:`NEEDS_TASK` also ``obs`` (float32), ``terms``
+    (9, in the order of :data:`rocketland.envs.reward.TERM_NAMES`, the order the task sums
+    them in) and ``euler_deg`` (3,). Returns the step's end reason, an index into
+    :data:`~rocketland.envs.config.END_REASONS` (:data:`FLYING`, 0, where the episode goes on),
+    or :data:`INVALID_ACTION` (a non-finite action) or :data:`NEEDS_TASK`.
     """
     for j in range(3):
         if not math.isfinite(action[j]):
@@ -271,28 +288,32 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
         return NEEDS_TASK
     if nxt[1] <= 0.0:
         return NEEDS_TASK  # touchdown inside the period
-    # end conditions, as LandingTask.step checks them
+    # end conditions, as LandingTask.step checks them: the last listed that holds wins
+    reason = FLYING
     if math.isfinite(c[C_MAX_FLIGHT_TIME]):
         if (steps_done + 1) * c[C_DT] >= c[C_MAX_FLIGHT_TIME] - 1e-9:
-            return NEEDS_TASK
+            reason = R_FLIGHT_TIME
     if nxt[13] <= c[C_DRY] + 1e-9:
-        return NEEDS_TASK
+        reason = R_PROPELLANT
     if max(abs(nxt[10]), abs(nxt[11]), abs(nxt[12])) > c[C_MAX_RATE]:
-        return NEEDS_TASK
+        reason = R_TUMBLING
     if max(abs(nxt[0]), abs(nxt[2])) > c[C_MAX_HORIZONTAL] or nxt[1] > c[C_MAX_ALTITUDE]:
-        return NEEDS_TASK
+        reason = R_BOUNDS
     euler = np.empty(3)
     euler_of(nxt, euler)
     for j in range(3):
         euler_deg[j] = euler[j] * _RAD2DEG
     tilt = max(abs(euler_deg[0] + 90.0), abs(euler_deg[1]))
-    if tilt > c[C_MAX_TILT] - TILT_MARGIN_DEG:
-        return NEEDS_TASK
+    if tilt > c[C_MAX_TILT] + TILT_MARGIN_DEG:
+        reason = R_TILT
+    elif tilt > c[C_MAX_TILT] - TILT_MARGIN_DEG:
+        return NEEDS_TASK  # NumPy's degrees may fall on the other side of the limit
 
     observe_single(nxt, prev, euler, c, obs)
     # reward terms of a step on which the episode goes on
-    terms[0] = 0.0  # success
-    terms[1] = -0.0  # fail: -(price * False)
+    terms[0] = 0.0  # success: only at a touchdown
+    # fail: -(price * terminated), -0.0 while flying on
+    terms[1] = -0.0 if reason == FLYING else -c[C_FAIL_PRICE + reason]
     terms[2] = c[C_FUEL] * control[0] / c[C_ISP]
     terms[3] = c[C_POSITION] * _gaussian_sum(nxt[0], nxt[1], nxt[2], c, C_SIG)
     terms[4] = c[C_VELOCITY] * _target_cosine(nxt)
@@ -312,7 +333,13 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
             scale = c[C_TR_FLOOR] + c[C_TR_RELATIVE] * _norm3(v_track[0], v_track[1], v_track[2])
             out += c[C_TRACKING_REWARD] * math.exp(-error / scale)
         terms[6] = out
-    terms[7] = 0.0  # terminal: only where an episode ends
+    terms[7] = 0.0  # terminal: graded where an episode ends (no touchdown bonus in the air)
+    if reason != FLYING and (c[C_TERM_VELOCITY] > 0.0 or c[C_TERM_POSITION] > 0.0):
+        speed_error = math.hypot(nxt[4] + c[C_TR_VTD], c[C_TD_WEIGHT] * math.hypot(nxt[3], nxt[5]))
+        miss = math.hypot(nxt[0], nxt[2])
+        terms[7] = 0.0 - (c[C_TERM_VELOCITY] * speed_error + c[C_TERM_POSITION] * miss)
+        if c[C_TD_BONUS] > 0.0:
+            terms[7] += 0.0
     if c[C_ATT_TILT] == 0.0 and c[C_ATT_RATE] == 0.0:
         terms[8] = 0.0
     else:
@@ -338,7 +365,7 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
         else:
             theta = math.acos(_clip(n1, -1.0, 1.0))
         terms[8] = -c[C_ATT_TILT] * theta - c[C_ATT_RATE] * _norm3(nxt[10], nxt[11], nxt[12])
-    return FLYING
+    return reason
 
 
 @njit(cache=True)
@@ -349,3 +376,30 @@ def observe_reset(state, c, obs, euler_deg):
     for j in range(3):
         euler_deg[j] = euler[j] * _RAD2DEG
     observe_single(state, np.zeros(3), euler, c, obs)
+
+
+@njit(cache=True)
+def step_rows(states, actions, steps_done, p, c, nxt, obs, terms, reward, codes):
+    """:func:`step_single` on each row of ``states`` (N, 14) with ``actions`` (N, 3) and
+    ``steps_done`` (N,): writes ``nxt`` (N, 14), ``obs`` (N, obs_dim), ``terms`` (9, N), their
+    sum ``reward`` (N,) and the return codes ``codes`` (N,); rows whose code is
+    :data:`INVALID_ACTION` or :data:`NEEDS_TASK` are left for the caller."""
+    row_terms = np.empty(terms.shape[0])
+    euler_deg = np.empty(3)
+    for i in range(states.shape[0]):
+        code = step_single(states[i], actions[i], steps_done[i], p, c, nxt[i], obs[i], row_terms, euler_deg)
+        codes[i] = code
+        if code >= 0:
+            total = 0.0  # sum(terms.values()) in LandingTask.step: 0 + t0 + t1 + ...
+            for k in range(row_terms.shape[0]):
+                terms[k, i] = row_terms[k]
+                total += row_terms[k]
+            reward[i] = total
+
+
+@njit(cache=True)
+def observe_rows(states, rows, c, obs):
+    """Observations (previous action 0) of the start states ``states[rows]`` into ``obs[rows]``."""
+    euler_deg = np.empty(3)
+    for i in rows:
+        observe_reset(states[i], c, obs[i], euler_deg)
