@@ -53,7 +53,13 @@ SOLVER = cp.CLARABEL
 # program that ended solved or infeasible did so within 25 and 29 iterations; the rest (numerical
 # errors, "almost infeasible", the cap itself: ~5 % of the programs) ran 30-200 iterations to
 # end not feasible all the same, as they still do at 60. Every plan and optimum is unchanged.
-SOLVER_OPTIONS: dict[str, Any] = {"max_iter": 60}
+# Iterative refinement off (its default is on): it polishes each regularised KKT solve, ~40 % of
+# a solve's time at these sizes (315 variables, 594 rows at N = 20), while the interior-point
+# iterations reach the same tolerances without it (the residuals are checked on the true data).
+# On the 100 seed-0 cases the fuel optima moved by at most 5e-5 kg and the landings by the
+# plans' non-uniqueness (C1 100 %, mean miss 0.44 m against 0.43, median propellant ratio
+# 1.041 against 1.044), at 0.64x the CPU (docs/results.md, "How fast is the default evaluation?").
+SOLVER_OPTIONS: dict[str, Any] = {"max_iter": 60, "iterative_refinement_enable": False}
 NO_SPEED_CAP = 1e4  # m/s, "no cap" value of the horizontal speed bound
 # scaling of the program's variables (time unit LENGTH_UNIT / SPEED_UNIT = 10 s)
 LENGTH_UNIT = 1000.0  # m
