@@ -4,6 +4,9 @@ episode can end."""
 
 from __future__ import annotations
 
+import tomllib
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -13,6 +16,7 @@ from rocketland.envs import END_REASONS, ENV_ID, LandingConfig, LandingTask, Roc
 from rocketland.envs import task as task_module
 
 N = 3
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 LOW = {"low_start_fraction": 1.0, "low_start_altitude": (20.0, 120.0)}
 GENEROUS = {"zone_half_width": 1e4, "zone_half_width_strict": 1e4, "max_vertical_speed": 1e3,
             "max_horizontal_speed": 1e3, "max_attitude_error_deg": 180.0}
@@ -28,6 +32,8 @@ CASES = {
     "optional_terms_field_obs_cap_offset": ({"initial": LOW, "observation": "field", "reward": {
         **ALL_TERMS, "tracking_horizontal_cap": 0.4, "tracking_horizontal_cap_offset": 1.0}}, 200),
     "landed": ({"initial": LOW, "success": GENEROUS}, 200),
+    # the task every learning-alone recipe trains on (field observation, shaped reward)
+    "training_task": (tomllib.loads((CONFIGS / "tasks" / "landing_alone.toml").read_text())["env_kwargs"], 300),
     "landed_tilted": ({"initial": LOW, "success": {**GENEROUS, "max_attitude_error_deg": 1e-3}}, 200),
     "landed_outside_zone": ({"initial": LOW, "success": {**GENEROUS, "zone_half_width": 1e-3,
                                                          "zone_half_width_strict": 1e-3}}, 200),
@@ -68,7 +74,7 @@ def _assert_same_step(got, expected):
 def _compare(kwargs: dict, steps: int, seed: int) -> set[str]:
     config = LandingConfig.from_kwargs(**kwargs)
     compiled_venv = RocketLandingVectorEnv(N, seed=seed, config=config)
-    assert compiled_venv._compiled == (config.observation != "field")
+    assert compiled_venv._compiled
     venv = _task_vector_env(config, seed)
     singles = [gym.make(ENV_ID, config=config, max_episode_steps=config.max_episode_steps) for _ in range(N)]
     vobs, _ = venv.reset()

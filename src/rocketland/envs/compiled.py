@@ -47,7 +47,13 @@ from rocketland.envs.config import (
     LandingConfig,
 )
 from rocketland.envs.reward import failure_price
-from rocketland.envs.task import ENVELOPE_POSITION, ENVELOPE_RATE, ENVELOPE_VELOCITY
+from rocketland.envs.task import (
+    ATTITUDE_ERROR_SCALE,
+    ENVELOPE_POSITION,
+    ENVELOPE_RATE,
+    ENVELOPE_VELOCITY,
+    FIELD_ERROR_SCALE,
+)
 from rocketland.physics.constants import STANDARD_GRAVITY
 from rocketland.physics.kernels import rk4_step
 
@@ -71,9 +77,10 @@ TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the tas
  C_TR_CAP, C_TR_W, C_TR_FLOOR, C_TR_RELATIVE, C_USES_FIELD,
  C_ATT_TILT, C_ATT_RATE, C_ATT_TAU, C_ATT_TAN, C_GRAVITY,
  C_PAPER_OBS, C_OBS_BOUND, C_TR_CAP_OFFSET,
- C_TERM_VELOCITY, C_TERM_POSITION, C_TD_BONUS, C_TD_WEIGHT, C_FAIL_PRICE) = (
+ C_TERM_VELOCITY, C_TERM_POSITION, C_TD_BONUS, C_TD_WEIGHT, C_FIELD_OBS, C_FIELD_TAU,
+ C_FAIL_PRICE) = (
     0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29,
-    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49)
+    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51)
 C_SIZE = C_FAIL_PRICE + len(END_REASONS)  # the failure price of each end reason
 
 
@@ -127,6 +134,8 @@ def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
     c[C_TERM_POSITION] = rw.terminal_position
     c[C_TD_BONUS] = rw.touchdown_bonus
     c[C_TD_WEIGHT] = rw.touchdown_horizontal_weight
+    c[C_FIELD_OBS] = 1.0 if config.observation == "field" else 0.0
+    c[C_FIELD_TAU] = rw.attitude_target_time or 2.0  # as LandingTask.observe_field_errors
     c[C_FAIL_PRICE:C_FAIL_PRICE + len(END_REASONS)] = failure_price(rw, np.arange(len(END_REASONS)))
     return c
 
@@ -190,7 +199,8 @@ def _target_cosine(s):
 
 @njit(cache=True)
 def observe_single(s, prev, euler, c, out):
-    """``LandingTask.observe`` for one state: writes the float32 observation ``out``."""
+    """``LandingTask.observe`` for one state (the paper's, the extended or the field
+    observation): writes the float32 observation ``out``."""
     bound = c[C_OBS_BOUND]
     if c[C_PAPER_OBS] != 0.0:
         k = 0
@@ -222,6 +232,17 @@ def observe_single(s, prev, euler, c, out):
     out[9] = np.float32(_clip(math.sin(euler[2]), -bound, bound))
     out[10] = np.float32(_clip(math.cos(euler[2]), -bound, bound))
     out[14] = np.float32(_clip((s[13] - c[C_DRY]) / c[C_PROPELLANT], -bound, bound))
+    if c[C_FIELD_OBS] != 0.0:  # LandingTask.observe_field_errors
+        v_track = np.empty(3)
+        _tracking_velocity(s, c, v_track)
+        target = np.empty(3)
+        _attitude_target(s, v_track, c[C_FIELD_TAU], c, target)
+        nose = (-(1 - 2 * (y * y + z * z)), -(2 * (x * y + w * z)), -(2 * (x * z - w * y)))
+        for j in range(3):
+            error = s[3 + j] - v_track[j]
+            out[24 + j] = np.float32(_clip(error / FIELD_ERROR_SCALE, -bound, bound))
+            out[27 + j] = np.float32(_clip(error / _FINE_VEL[j], -bound, bound))
+            out[30 + j] = np.float32(_clip((target[j] - nose[j]) / ATTITUDE_ERROR_SCALE, -bound, bound))
 
 
 @njit(cache=True)
@@ -252,6 +273,24 @@ def _tracking_velocity(s, c, out):
     out[0] = v0 * factor
     out[1] = -descent
     out[2] = v2 * factor
+
+
+@njit(cache=True)
+def _attitude_target(s, v_track, tau, c, out):
+    """:func:`rocketland.envs.reward.attitude_target` for one state: the unit thrust
+    direction ``out`` (3,) that steers onto the field with time constant ``tau``."""
+    e0 = (v_track[0] - s[3]) / tau
+    e1 = max((v_track[1] - s[4]) / tau + c[C_GRAVITY], 1e-3)
+    e2 = (v_track[2] - s[5]) / tau
+    horizontal = math.hypot(e0, e2)
+    limit = c[C_ATT_TAN] * e1
+    scale = min(1.0, limit / max(horizontal, 1e-12))
+    e0 *= scale
+    e2 *= scale
+    dn = _norm3(e0, e1, e2)
+    out[0] = e0 / dn
+    out[1] = e1 / dn
+    out[2] = e2 / dn
 
 
 @njit(cache=True)
@@ -350,17 +389,9 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
         if c[C_ATT_TAU] > 0.0:
             if c[C_USES_FIELD] == 0.0:
                 _tracking_velocity(nxt, c, v_track)
-            tau = c[C_ATT_TAU]
-            e0 = (v_track[0] - nxt[3]) / tau
-            e1 = max((v_track[1] - nxt[4]) / tau + c[C_GRAVITY], 1e-3)
-            e2 = (v_track[2] - nxt[5]) / tau
-            horizontal = math.hypot(e0, e2)
-            limit = c[C_ATT_TAN] * e1
-            scale = min(1.0, limit / max(horizontal, 1e-12))
-            e0 *= scale
-            e2 *= scale
-            dn = _norm3(e0, e1, e2)
-            dot = n0 * (e0 / dn) + n1 * (e1 / dn) + n2 * (e2 / dn)
+            target = np.empty(3)
+            _attitude_target(nxt, v_track, c[C_ATT_TAU], c, target)
+            dot = n0 * target[0] + n1 * target[1] + n2 * target[2]
             theta = math.acos(_clip(dot, -1.0, 1.0))
         else:
             theta = math.acos(_clip(n1, -1.0, 1.0))

@@ -107,9 +107,8 @@ class RocketLandingEnv(gym.Env):
         self.observation_space = spaces.Box(-bound, bound, (self.task.obs_dim,), np.float32)
         self._params = self.task.model.params
         self._constants = compiled.pack_constants(self.config, float(bound))
-        # the compiled step knows the extended and paper observations; "field" steps go
-        # through the task (same transitions, slower)
-        self._fast = self.config.observation != "field" and not self.config.disturbances.on
+        # with disturbances on, every step goes through the task (same transitions, slower)
+        self._fast = not self.config.disturbances.on
         self._dist = (DisturbanceBatch(self.config, 1, self._params)
                       if self.config.disturbances.on else None)
         self._state: np.ndarray | None = None  # (1, 14)

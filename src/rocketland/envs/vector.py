@@ -34,9 +34,9 @@ class RocketLandingVectorEnv(VectorEnv):
     ``propellant_used``, valid where the episode ended, and ``reward_terms`` every step.
 
     A step is one compiled call over the rows (:func:`rocketland.envs.compiled.step_rows`);
-    the rows that touch down that step (and, with the ``"field"`` observation or any
-    disturbance on, every row) run through :class:`~rocketland.envs.task.LandingTask`, the
-    reference the compiled step equals bit for bit.
+    the rows that touch down that step (and, with any disturbance on, every row) run through
+    :class:`~rocketland.envs.task.LandingTask`, the reference the compiled step equals bit for
+    bit.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -58,8 +58,8 @@ class RocketLandingVectorEnv(VectorEnv):
                       if self.config.disturbances.on else None)
         if seed is not None:
             self._seed(seed)
-        # the compiled step knows the extended and paper observations and the nominal task
-        self._compiled = self.config.observation != "field" and self._dist is None
+        # the compiled step knows the nominal task (no disturbances)
+        self._compiled = self._dist is None
         self._params = self.task.model.params
         self._constants = compiled.pack_constants(self.config, float(bound))
         n = self.num_envs
