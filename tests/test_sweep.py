@@ -36,13 +36,16 @@ initial = {{ low_start_fraction = 0.5, low_start_altitude = [10.0, 40.0] }}
 """
 
 
+TINY_STEPS = {"tiny_a": 2048, "tiny_b": 6144}
+
+
 def write_recipes(folder: Path) -> list[str]:
     """Two tiny PPO recipes on the rocket env: 16 envs x 32-step rollouts, a checkpoint every
     two rollouts; the second is longer, so a kill can find it between checkpoints."""
     folder.mkdir(parents=True, exist_ok=True)
     a, b = folder / "tiny_a.toml", folder / "tiny_b.toml"
-    a.write_text(TINY.format(width=16, steps=2048))
-    b.write_text(TINY.format(width=8, steps=6144))
+    a.write_text(TINY.format(width=16, steps=TINY_STEPS["tiny_a"]))
+    b.write_text(TINY.format(width=8, steps=TINY_STEPS["tiny_b"]))
     return [str(a), str(b)]
 
 
@@ -222,6 +225,17 @@ def _state(out: Path) -> dict[str, str]:
     return {d.parent.name + "/" + d.name: sweep.run_state(d)[0] for d in sorted((out / "runs").glob("*/seed*"))}
 
 
+def _far_from_its_end(out: Path) -> bool:
+    """Whether a run is between checkpoints with two or more checkpoints still to go: it
+    cannot finish in the moment between seeing that and the kill (a run one checkpoint from
+    its end can, and then no run is left between checkpoints)."""
+    for d in (out / "runs").glob("*/seed*"):
+        state, step = sweep.run_state(d)
+        if state == "checkpoint" and TINY_STEPS[d.parent.name] - step >= 2048:
+            return True
+    return False
+
+
 def _sweep_args(recipes: list[str], out: Path) -> list[str]:
     return ["sweep", *sum((["--config", r] for r in recipes), []), "--seeds", "0", "1", "--out", str(out),
             "--no-tensorboard", "--no-progress", "--num-cpus", "2"]
@@ -245,10 +259,10 @@ def test_a_killed_sweep_reruns_to_the_report_of_an_uninterrupted_one(tmp_path, m
         # quiet machine), and on a loaded one Ray's start alone can take minutes
         deadline = time.monotonic() + 900
         state: dict[str, str] = {}
-        # kill once a run has finished and another is between checkpoints
+        # kill once a run has finished and another is between checkpoints, far from its end
         while time.monotonic() < deadline and proc.poll() is None:
             state = _state(killed)
-            if "finished" in state.values() and "checkpoint" in state.values():
+            if "finished" in state.values() and _far_from_its_end(killed):
                 break
             time.sleep(0.05)
         assert proc.poll() is None, f"the sweep ended before it could be killed: {proc.stderr.read()}"
