@@ -23,8 +23,14 @@ GENEROUS = {"zone_half_width": 1e4, "zone_half_width_strict": 1e4, "max_vertical
 ALL_TERMS = {"tracking": 0.05, "tracking_reward": 0.2, "tracking_horizontal_weight": 3.0,
              "touchdown_bonus": 20.0, "attitude_tilt": 0.1, "attitude_rate": 0.05,
              "attitude_target_time": 2.0, "terminal_velocity": 0.5, "terminal_position": 0.1}
+# a price of its own for each end in the air, and the graded terminal term: a step that ends
+# there must pay its own reason's price
+PRICED = {"fail_by_reason": {"tilt_limit": 11.0, "out_of_bounds": 22.0, "tumbling": 33.0,
+                             "out_of_propellant": 44.0, "flight_time_limit": 55.0},
+          "terminal_velocity": 0.5, "terminal_position": 0.1, "touchdown_bonus": 20.0}
 CASES = {
     "tilt_limit": ({}, 600),  # the default task
+    "tilt_limit_priced": ({"reward": PRICED}, 400),
     "landed_too_fast": ({"initial": LOW}, 300),
     "optional_terms_paper_obs": ({"initial": LOW, "reward": ALL_TERMS, "observation": "paper"}, 300),
     "optional_terms_no_target": ({"initial": LOW, "reward": {**ALL_TERMS, "attitude_target_time": 0.0,
@@ -37,10 +43,10 @@ CASES = {
     "landed_tilted": ({"initial": LOW, "success": {**GENEROUS, "max_attitude_error_deg": 1e-3}}, 200),
     "landed_outside_zone": ({"initial": LOW, "success": {**GENEROUS, "zone_half_width": 1e-3,
                                                          "zone_half_width_strict": 1e-3}}, 200),
-    "out_of_propellant": ({"dry_mass": 34_700.0}, 150),
-    "out_of_bounds": ({"failure": {"max_altitude": 2501.0}, "initial": {"vy": 30.0}}, 100),
-    "tumbling": ({"failure": {"max_angular_rate": 0.02}}, 150),
-    "flight_time_limit": ({"failure": {"max_flight_time": 1.5}}, 100),
+    "out_of_propellant": ({"dry_mass": 34_700.0, "reward": PRICED}, 150),
+    "out_of_bounds": ({"failure": {"max_altitude": 2501.0}, "initial": {"vy": 30.0}, "reward": PRICED}, 100),
+    "tumbling": ({"failure": {"max_angular_rate": 0.02}, "reward": PRICED}, 150),
+    "flight_time_limit": ({"failure": {"max_flight_time": 1.5}, "reward": PRICED}, 100),
     "time_limit": ({"max_episode_steps": 12}, 100),
     # a vehicle at the edges of validation (1 cm long, 45 deg gimbal) whose first step diverges
     "non_finite_state": ({"vehicle": {"radius": 0.001, "length": 0.01, "nozzle_arm": 0.01,
@@ -116,6 +122,16 @@ def _compare(kwargs: dict, steps: int, seed: int) -> set[str]:
                 assert reason == vinfo["end_reason"][i]
                 np.testing.assert_array_equal(info["landing_point"] if terminated else state[[0, 2]],
                                               vinfo["landing_point"][i])
+                # the rest of the single env's account of the last step
+                np.testing.assert_array_equal(state[3:6], vinfo["touchdown_velocity"][i])
+                ref = LandingTask.state_dict(state[None, :])
+                for key in ("position", "velocity", "euler_deg", "angular_velocity"):
+                    np.testing.assert_array_equal(info["state"][key], ref[key][0])
+                assert info["propellant_used"] == vinfo["propellant_used"][i]
+                assert info["propellant_used_step"] == before[i, 13] - state[13]
+                if terminated:
+                    assert (info["success"], info["success_5m"]) == (vinfo["success"][i], vinfo["success_5m"][i])
+                    np.testing.assert_array_equal(info["touchdown_velocity"], vinfo["touchdown_velocity"][i])
                 reasons.add(reason)
                 obs, _ = env.reset()
                 np.testing.assert_array_equal(obs, vobs[i])

@@ -578,7 +578,7 @@ def test_scenario_names_and_levels_parse_or_fail_clearly():
 
 def test_wind_acts_after_the_compiled_single_env_step_has_run():
     """The compiled single-env step and the per-rocket kernel share the RK4 code: a stale
-    compiled copy of the former must not shadow the wind of the latter (envs/fast_single.py)."""
+    compiled copy of the former must not shadow the wind of the latter (envs/compiled.py)."""
     case = {"position": [100.0, 2500.0, -200.0], "velocity": [-4.0, -230.0, 3.0]}
     states = []
     for kwargs in ({}, {"disturbances": {"wind": {"mean_speed_20ft": 20.0}}}):

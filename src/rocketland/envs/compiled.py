@@ -27,7 +27,9 @@ machine code holds the kernels it calls inlined; and a stale copy loaded first a
 the current kernels of the same name elsewhere in the process. A change to
 :mod:`rocketland.physics.kernels` therefore comes with a change to this file (its cache is
 then rebuilt): kernels revision 2, the disturbance slots ``P_WIND``, ``P_MASS_OFFSET``,
-``P_INERTIA_SCALE``.
+``P_INERTIA_SCALE``. For the same reason the values this module reads from the task's
+modules (end-reason indices, scales, the numerical envelope, prices) reach the kernels in
+:func:`pack_constants`' vector, at run time, and not as compiled-in globals.
 """
 
 from __future__ import annotations
@@ -60,12 +62,8 @@ from rocketland.physics.kernels import rk4_step
 # return codes of step_single: an END_REASONS index (0: flying on) or one of these
 INVALID_ACTION = -1
 NEEDS_TASK = -2
-FLYING = END_REASONS.index("")
-R_FLIGHT_TIME = END_REASONS.index("flight_time_limit")
-R_PROPELLANT = END_REASONS.index("out_of_propellant")
-R_TUMBLING = END_REASONS.index("tumbling")
-R_BOUNDS = END_REASONS.index("out_of_bounds")
-R_TILT = END_REASONS.index("tilt_limit")
+FLYING = 0
+assert END_REASONS[FLYING] == ""
 
 TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the task
 
@@ -78,9 +76,11 @@ TILT_MARGIN_DEG = 1e-9  # steps this close to the tilt limit are left to the tas
  C_ATT_TILT, C_ATT_RATE, C_ATT_TAU, C_ATT_TAN, C_GRAVITY,
  C_PAPER_OBS, C_OBS_BOUND, C_TR_CAP_OFFSET,
  C_TERM_VELOCITY, C_TERM_POSITION, C_TD_BONUS, C_TD_WEIGHT, C_FIELD_OBS, C_FIELD_TAU,
- C_FAIL_PRICE) = (
+ C_R_FLIGHT_TIME, C_R_PROPELLANT, C_R_TUMBLING, C_R_BOUNDS, C_R_TILT,
+ C_FIELD_SCALE, C_ATT_SCALE, C_ENV_POSITION, C_ENV_VELOCITY, C_ENV_RATE, C_FAIL_PRICE) = (
     0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 14, 15, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29,
-    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51)
+    30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52,
+    53, 54, 55, 56, 57, 58, 59, 60, 61)
 C_SIZE = C_FAIL_PRICE + len(END_REASONS)  # the failure price of each end reason
 
 
@@ -136,6 +136,16 @@ def pack_constants(config: LandingConfig, obs_bound: float) -> np.ndarray:
     c[C_TD_WEIGHT] = rw.touchdown_horizontal_weight
     c[C_FIELD_OBS] = 1.0 if config.observation == "field" else 0.0
     c[C_FIELD_TAU] = rw.attitude_target_time or 2.0  # as LandingTask.observe_field_errors
+    # values from other modules travel here, not as globals: Numba's cache of this module would
+    # keep a global's old value after a change to the module that defines it
+    for slot, reason in ((C_R_FLIGHT_TIME, "flight_time_limit"), (C_R_PROPELLANT, "out_of_propellant"),
+                         (C_R_TUMBLING, "tumbling"), (C_R_BOUNDS, "out_of_bounds"), (C_R_TILT, "tilt_limit")):
+        c[slot] = END_REASONS.index(reason)
+    c[C_FIELD_SCALE] = FIELD_ERROR_SCALE
+    c[C_ATT_SCALE] = ATTITUDE_ERROR_SCALE
+    c[C_ENV_POSITION] = ENVELOPE_POSITION
+    c[C_ENV_VELOCITY] = ENVELOPE_VELOCITY
+    c[C_ENV_RATE] = ENVELOPE_RATE
     c[C_FAIL_PRICE:C_FAIL_PRICE + len(END_REASONS)] = failure_price(rw, np.arange(len(END_REASONS)))
     return c
 
@@ -240,9 +250,9 @@ def observe_single(s, prev, euler, c, out):
         nose = (-(1 - 2 * (y * y + z * z)), -(2 * (x * y + w * z)), -(2 * (x * z - w * y)))
         for j in range(3):
             error = s[3 + j] - v_track[j]
-            out[24 + j] = np.float32(_clip(error / FIELD_ERROR_SCALE, -bound, bound))
+            out[24 + j] = np.float32(_clip(error / c[C_FIELD_SCALE], -bound, bound))
             out[27 + j] = np.float32(_clip(error / _FINE_VEL[j], -bound, bound))
-            out[30 + j] = np.float32(_clip((target[j] - nose[j]) / ATTITUDE_ERROR_SCALE, -bound, bound))
+            out[30 + j] = np.float32(_clip((target[j] - nose[j]) / c[C_ATT_SCALE], -bound, bound))
 
 
 @njit(cache=True)
@@ -319,11 +329,11 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
     for j in range(14):  # a diverged step (rocketland.envs.task.diverged) is the task's
         if not math.isfinite(nxt[j]):
             return NEEDS_TASK
-    if max(abs(nxt[0]), abs(nxt[1]), abs(nxt[2])) > ENVELOPE_POSITION:
+    if max(abs(nxt[0]), abs(nxt[1]), abs(nxt[2])) > c[C_ENV_POSITION]:
         return NEEDS_TASK
-    if max(abs(nxt[3]), abs(nxt[4]), abs(nxt[5])) > ENVELOPE_VELOCITY:
+    if max(abs(nxt[3]), abs(nxt[4]), abs(nxt[5])) > c[C_ENV_VELOCITY]:
         return NEEDS_TASK
-    if max(abs(nxt[10]), abs(nxt[11]), abs(nxt[12])) > ENVELOPE_RATE:
+    if max(abs(nxt[10]), abs(nxt[11]), abs(nxt[12])) > c[C_ENV_RATE]:
         return NEEDS_TASK
     if nxt[1] <= 0.0:
         return NEEDS_TASK  # touchdown inside the period
@@ -331,25 +341,25 @@ def step_single(state, action, steps_done, p, c, nxt, obs, terms, euler_deg):
     reason = FLYING
     if math.isfinite(c[C_MAX_FLIGHT_TIME]):
         if (steps_done + 1) * c[C_DT] >= c[C_MAX_FLIGHT_TIME] - 1e-9:
-            reason = R_FLIGHT_TIME
+            reason = int(c[C_R_FLIGHT_TIME])
     if nxt[13] <= c[C_DRY] + 1e-9:
-        reason = R_PROPELLANT
+        reason = int(c[C_R_PROPELLANT])
     if max(abs(nxt[10]), abs(nxt[11]), abs(nxt[12])) > c[C_MAX_RATE]:
-        reason = R_TUMBLING
+        reason = int(c[C_R_TUMBLING])
     if max(abs(nxt[0]), abs(nxt[2])) > c[C_MAX_HORIZONTAL] or nxt[1] > c[C_MAX_ALTITUDE]:
-        reason = R_BOUNDS
+        reason = int(c[C_R_BOUNDS])
     euler = np.empty(3)
     euler_of(nxt, euler)
     for j in range(3):
         euler_deg[j] = euler[j] * _RAD2DEG
     tilt = max(abs(euler_deg[0] + 90.0), abs(euler_deg[1]))
     if tilt > c[C_MAX_TILT] + TILT_MARGIN_DEG:
-        reason = R_TILT
+        reason = int(c[C_R_TILT])
     elif tilt > c[C_MAX_TILT] - TILT_MARGIN_DEG:
         return NEEDS_TASK  # NumPy's degrees may fall on the other side of the limit
 
     observe_single(nxt, prev, euler, c, obs)
-    # reward terms of a step on which the episode goes on
+    # reward terms of a step the compiled call finishes (flying on, or ended in the air)
     terms[0] = 0.0  # success: only at a touchdown
     # fail: -(price * terminated), -0.0 while flying on
     terms[1] = -0.0 if reason == FLYING else -c[C_FAIL_PRICE + reason]

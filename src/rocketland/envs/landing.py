@@ -192,7 +192,8 @@ class RocketLandingEnv(gym.Env):
         return obs, sum(values), code != compiled.FLYING, False, info
 
     def _task_step(self, a: np.ndarray):
-        """The step through the batched task (touchdown or another end of the episode)."""
+        """The step through the batched task (a touchdown, a diverged state, a tilt at the
+        limit; every step with disturbances on)."""
         a = a[None, :]
         mass_before = self._state[0, 13]
         nxt, reward, terms, terminated, outcome = self.task.step(self._state, a, np.array([self._steps]),
