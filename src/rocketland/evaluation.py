@@ -27,14 +27,10 @@ import numpy as np
 from rocketland.envs import ENV_ID, TERM_NAMES, LandingConfig, LandingTask, RewardParams
 from rocketland.envs.reward import FIELD_SHAPE
 from rocketland.rollout import fly_first_episodes
+from rocketland.shipped import CONTROLLERS, IMITATION_MARK, SHIPPED_POLICIES
 
 RESULTS_SCHEMA_VERSION = "rocketland-results/1"
 REWARD_TERMS = TERM_NAMES  # the paper's six, then the training terms (off by default)
-# "sd3", "td3", "ddpg" and "ppo" learned alone; the "-dagger" files are imitation clones of the guidance baseline
-# (configs/imitation/), a named baseline, not learning alone
-SHIPPED_POLICIES = ("sd3", "td3", "ddpg", "ppo", "sd3-dagger", "td3-dagger", "ddpg-dagger")
-IMITATION_MARK = "-dagger"  # suffix of a controller whose policy file records a teacher
-CONTROLLERS = (*SHIPPED_POLICIES, "gfold")
 FIGURE_CASE = 25  # the paper's Figures 6-8 show "the 26th trajectory"
 MAX_EPISODES = 10_000  # cases per evaluation (100 take minutes; the trajectories stay in memory)
 SCORING_KEYS = ("reward", "failure", "success", "initial", "max_episode_steps", "config")

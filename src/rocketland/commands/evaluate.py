@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+from rocketland import shipped
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -14,9 +16,9 @@ def add_parser(subparsers) -> None:
                     "full 6-DOF environment; print the paper's Tables 4-5 beside ours; write "
                     "results.json, results.csv, trajectories.npz and the figures to --out.")
     p.add_argument("--controller", action="append", metavar="NAME",
-                   help="sd3, td3, ddpg, ppo (learned alone), sd3-dagger, td3-dagger, ddpg-dagger (imitation clones "
-                        "of the guidance) or gfold (guidance baseline); repeatable. Default: every "
-                        "shipped controller")
+                   help=f"{', '.join(shipped.LEARNED_ALONE)} (learned alone), "
+                        f"{', '.join(shipped.IMITATION_CLONES)} (imitation clones of the guidance) or "
+                        f"{shipped.GUIDANCE} (guidance baseline); repeatable. Default: every shipped controller")
     p.add_argument("--policy", action="append", metavar="PATH", default=[],
                    help="a policy.json (or its run directory) written by `rocketland train`; repeatable")
     p.add_argument("--episodes", type=int, default=100,

@@ -14,6 +14,8 @@ import argparse
 import time
 from pathlib import Path
 
+from rocketland import shipped
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -27,8 +29,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="an evaluation's output directory (results.json + trajectories.npz)")
     p.add_argument("--controller", metavar="NAME",
                    help="with --results: which of its controllers (needed when it holds several); "
-                        "without: fly sd3, td3, ddpg, ppo, sd3-dagger, td3-dagger, ddpg-dagger (shipped policies) "
-                        "or gfold (guidance baseline)")
+                        f"without: fly {', '.join(shipped.SHIPPED_POLICIES)} (shipped policies) "
+                        f"or {shipped.GUIDANCE} (guidance baseline)")
     p.add_argument("--policy", metavar="PATH", help="fly a policy.json (or its run directory)")
     p.add_argument("--case", type=int, default=0, help="case index (default 0)")
     p.add_argument("--seed", type=int, default=None,
