@@ -60,6 +60,7 @@ def _synthetic(algo: str, obs_norm: bool) -> LoadedPolicy:
         if obs_norm:
             net.obs_norm.mean.uniform_(-2, 2)
             net.obs_norm.var.uniform_(0.1, 4)
+            net.obs_norm.var[2] = 2e-11  # an input that never varied: held at its mean
         tensors.update({f"{name}.{k}": v for k, v in net.state_dict().items()})
     meta = {"algo": algo, "obs_dim": obs_dim, "act_dim": act_dim, "hidden_sizes": [33, 17],
             "actor_hidden_sizes": [33, 17], "action_low": [-2.0, 0.0, -1.0], "action_high": [2.0, 1.0, 3.0],
@@ -78,3 +79,26 @@ def test_a_network_of_another_shape_is_refused():
     policy.nets["actor"] = torch.nn.Sequential(torch.nn.Linear(7, 3))
     with pytest.raises(TypeError, match="no batch-invariant form"):
         BatchInvariantPolicy(policy)
+
+
+def test_an_input_that_never_varied_is_held_at_its_mean_and_the_rest_are_standardised():
+    """RunningMeanStd after constant values in one input and spread values in the other: a
+    deviation in the constant input does not reach the network (the navigation scenario's
+    roll-rate noise was amplified 1e4x to +-clip before), the other is (x - mean) / std; the
+    batch-invariant forward's normaliser agrees."""
+    from rocketland.agents.invariant import _Normaliser
+    from rocketland.agents.ppo import RunningMeanStd
+
+    norm = RunningMeanStd(2)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        batch = np.stack([np.zeros(1024), rng.normal(3.0, 2.0, 1024)], axis=1)
+        norm.update(torch.as_tensor(batch))
+    assert norm.var[0] < RunningMeanStd.constant_var < norm.var[1]
+    x = torch.tensor([[1e-3, 5.0], [-0.5, 1.0]], dtype=torch.float64)
+    out = norm(x)
+    np.testing.assert_array_equal(out[:, 0].numpy(), [0.0, 0.0])
+    expected = (x[:, 1] - norm.mean[1]) / torch.sqrt(norm.var[1] + norm.epsilon)
+    np.testing.assert_allclose(out[:, 1].numpy(), expected.numpy(), rtol=1e-12)
+    np.testing.assert_allclose(_Normaliser(norm)(x.numpy()), out.numpy(), rtol=1e-12, atol=0)
+

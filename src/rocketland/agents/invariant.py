@@ -49,11 +49,13 @@ def _f64(t: Any) -> np.ndarray:
 
 
 class _Normaliser:
-    """``clip((x - mean) / sqrt(var + eps), -clip, clip)`` of a RunningMeanStd."""
+    """``clip((x - mean) / sqrt(var + eps), -clip, clip)`` of a RunningMeanStd; an input that
+    never varied (``var < constant_var``) is held at its mean, as the module does."""
 
     def __init__(self, module: Any):
         self.mean = _f64(module.mean)
-        self.std = np.sqrt(_f64(module.var) + float(module.epsilon))
+        var = _f64(module.var)
+        self.std = np.where(var < module.constant_var, np.inf, np.sqrt(var + float(module.epsilon)))
         self.clip = float(module.clip)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:

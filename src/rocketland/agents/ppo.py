@@ -26,7 +26,17 @@ from rocketland.agents.config import PPOConfig
 
 class RunningMeanStd(nn.Module):
     """Running mean and variance of observations (Chan et al.'s parallel update, as in
-    gymnasium's NormalizeObservation); ``forward`` standardises and clips to +-``clip``."""
+    gymnasium's NormalizeObservation); ``forward`` standardises and clips to +-``clip``.
+
+    An input whose running variance is below :attr:`constant_var` never varied in what the
+    normaliser has seen (the prior's unit variance at count 1e-4 decays as 1e-4 / n; the body
+    roll rate of every nominal landing is exactly 0): it is held at its mean (scale 0) instead
+    of being multiplied by ``1 / sqrt(epsilon)`` = 1e4. A policy never learned a response to
+    it, and a sensor error on it (the navigation scenario, docs/robustness.md) would otherwise
+    reach the network as +-``clip``. On inputs that did vary nothing changes.
+    """
+
+    constant_var: float = 1e-6  # variance of an input that never varied (inputs are O(1)-scaled)
 
     def __init__(self, dim: int, clip: float = 10.0, epsilon: float = 1e-8):
         super().__init__()
@@ -47,7 +57,8 @@ class RunningMeanStd(nn.Module):
         self.count.copy_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        scale = torch.rsqrt(self.var + self.epsilon).to(x.dtype)
+        scale = torch.where(self.var < self.constant_var, torch.zeros_like(self.var),
+                            torch.rsqrt(self.var + self.epsilon)).to(x.dtype)
         return torch.clamp((x - self.mean.to(x.dtype)) * scale, -self.clip, self.clip)
 
 
