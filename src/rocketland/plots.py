@@ -45,19 +45,31 @@ def _save(fig, path: Path) -> Path:
 
 def plot_trajectories(result, path: Path) -> Path:
     """Fig. 4: 3-D trajectories per controller, with a close-up of the last 100 m."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
     names = list(result.controllers)
     fig = __import__("matplotlib.pyplot", fromlist=["figure"]).figure(figsize=(4.2 * len(names), 8))
     for col, name in enumerate(names):
         for row, close_up in enumerate((False, True)):
-            ax = fig.add_subplot(2, len(names), row * len(names) + col + 1, projection="3d")
+            # computed_zorder off: the zone outline stays drawn over the lines, as when they
+            # were separate artists
+            ax = fig.add_subplot(2, len(names), row * len(names) + col + 1, projection="3d",
+                                 computed_zorder=False)
+            # one collection of every case's line, in case order (one artist per line made
+            # mplot3d project each apart: most of the evaluation's figure time)
+            lines, colors = [], []
             for traj, rec in zip(result.trajectories[name], result.controllers[name]["episodes"], strict=True):
                 s = traj["state"]
                 if close_up:
                     s = s[s[:, 1] <= 100.0]
-                    if len(s) == 0:
-                        continue
-                color = "tab:blue" if rec["success"] else "tab:red"
-                ax.plot(s[:, 0], s[:, 2], s[:, 1], lw=0.6, color=color, alpha=0.7)
+                if len(s) < 2:
+                    continue
+                lines.append(np.column_stack([s[:, 0], s[:, 2], s[:, 1]]))
+                colors.append("tab:blue" if rec["success"] else "tab:red")
+            if lines:
+                ax.add_collection3d(Line3DCollection(lines, colors=colors, linewidths=0.6, alpha=0.7))
+                points = np.concatenate(lines)
+                ax.auto_scale_xyz(points[:, 0], points[:, 1], points[:, 2], had_data=False)
             zone = 10.0
             ax.plot([-zone, zone, zone, -zone, -zone], [-zone, -zone, zone, zone, -zone], [0] * 5, color="k")
             ax.set_xlabel("x [m]")
