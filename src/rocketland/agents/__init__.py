@@ -5,26 +5,34 @@ Typical use::
     from rocketland.agents import load_policy
     policy = load_policy("runs/sd3-seed0")   # or .../policy.json
     actions = policy(obs)                     # obs [N, obs_dim] -> actions [N, act_dim]
+
+The names below are imported on first use (PEP 562), so reading an agent's configuration
+(``rocketland.agents.config``: the CLI's parser, ``rocketland.config``) does not import torch.
 """
 
-from rocketland.agents.buffer import ReplayBuffer
-from rocketland.agents.config import AgentConfig, PPOConfig, agent_config, preset
-from rocketland.agents.core import OffPolicyAgent, SD3Agent, TD3Agent, make_agent
-from rocketland.agents.policy import LoadedPolicy, load_policy, save_policy
-from rocketland.agents.softmax import softmax_operator
+from __future__ import annotations
 
-__all__ = [
-    "AgentConfig",
-    "LoadedPolicy",
-    "OffPolicyAgent",
-    "PPOConfig",
-    "ReplayBuffer",
-    "SD3Agent",
-    "TD3Agent",
-    "agent_config",
-    "load_policy",
-    "make_agent",
-    "preset",
-    "save_policy",
-    "softmax_operator",
-]
+from importlib import import_module
+from typing import Any
+
+_WHERE = {
+    "ReplayBuffer": "buffer",
+    "AgentConfig": "config", "PPOConfig": "config", "agent_config": "config", "preset": "config",
+    "OffPolicyAgent": "core", "SD3Agent": "core", "TD3Agent": "core", "make_agent": "core",
+    "LoadedPolicy": "policy", "load_policy": "policy", "save_policy": "policy",
+    "softmax_operator": "softmax",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'rocketland.agents' has no attribute {name!r}")
+    value = getattr(import_module(f"rocketland.agents.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})
