@@ -78,10 +78,13 @@ def test_random_policy_rarely_lands_softly():
 
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sd3"])
 def test_learns_toy_landing(tmp_path, algo):
+    # SD3 with K = 10 noise samples in its softmax target (the authors' 50 made it the
+    # suite's longest test, 61 s against 30 s, for a 1-D action)
+    extra = {"num_noise_samples": 10} if algo == "sd3" else {}
     cfg = config_from_dict({
         "preset": "sb3",  # lr 1e-3, target noise 0.2 clipped at 0.5: SB3's TD3 defaults
         "agent": {"hidden_sizes": [64, 64], "batch_size": 128, "learning_starts": 500,
-                  "buffer_size": 10_000, "beta": 1.0},
+                  "buffer_size": 10_000, "beta": 1.0, **extra},
         "run": {"env_id": ENV_ID, "total_steps": 5000, "seed": 0, "eval_every": 0,
                 "eval_episodes": 10, "checkpoint_every": 0, "log_every": 1000,
                 "num_threads": 1, "device": "cpu"},
