@@ -68,7 +68,7 @@ def test_all_models_explicitly_off_equal_the_default_bit_for_bit(observation):
         np.testing.assert_array_equal(a, b)
     # and the single env (its compiled fast path stays on when everything is off)
     envs = [gym.make(ENV_ID, observation=observation), gym.make(ENV_ID, observation=observation, disturbances=ALL_OFF)]
-    assert envs[1].unwrapped._fast
+    assert envs[1].unwrapped._compiled
     runs = []
     for env in envs:
         rng = np.random.default_rng(1)

@@ -247,12 +247,11 @@ def observe_single(s, prev, euler, c, out):
         _tracking_velocity(s, c, v_track)
         target = np.empty(3)
         _attitude_target(s, v_track, c[C_FIELD_TAU], c, target)
-        nose = (-(1 - 2 * (y * y + z * z)), -(2 * (x * y + w * z)), -(2 * (x * z - w * y)))
-        for j in range(3):
+        for j in range(3):  # the nose is -col, the body x axis pointing to the tail
             error = s[3 + j] - v_track[j]
             out[24 + j] = np.float32(_clip(error / c[C_FIELD_SCALE], -bound, bound))
             out[27 + j] = np.float32(_clip(error / _FINE_VEL[j], -bound, bound))
-            out[30 + j] = np.float32(_clip((target[j] - nose[j]) / c[C_ATT_SCALE], -bound, bound))
+            out[30 + j] = np.float32(_clip((target[j] + col[j]) / c[C_ATT_SCALE], -bound, bound))
 
 
 @njit(cache=True)

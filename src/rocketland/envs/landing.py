@@ -108,7 +108,7 @@ class RocketLandingEnv(gym.Env):
         self._params = self.task.model.params
         self._constants = compiled.pack_constants(self.config, float(bound))
         # with disturbances on, every step goes through the task (same transitions, slower)
-        self._fast = not self.config.disturbances.on
+        self._compiled = not self.config.disturbances.on
         self._dist = (DisturbanceBatch(self.config, 1, self._params)
                       if self.config.disturbances.on else None)
         self._state: np.ndarray | None = None  # (1, 14)
@@ -144,7 +144,7 @@ class RocketLandingEnv(gym.Env):
         self._steps = 0
         self._ended = ""
         self._track = [state[0:3].copy()]
-        if not self._fast:
+        if not self._compiled:
             return self._observe(self._state)[0], self._info()
         obs = np.empty(self.task.obs_dim, dtype=np.float32)
         euler_deg = np.empty(3)
@@ -159,7 +159,7 @@ class RocketLandingEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (ACTION_DIM,):
             a = validate_actions(action, 1)[0]  # (1, 3) is accepted; other shapes raise
-        if not self._fast:
+        if not self._compiled:
             if not np.all(np.isfinite(a)):
                 raise ValueError("action must be finite (no NaN or inf); allowed range [-1, 1]")
             return self._task_step(a)
@@ -186,9 +186,8 @@ class RocketLandingEnv(gym.Env):
         info["reward_terms"] = dict(zip(TERM_NAMES, values, strict=True))
         info["propellant_used_step"] = float(mass_before - nxt[13])
         if code != compiled.FLYING:  # an end in the air (a touchdown goes through the task)
-            self._ended = END_REASONS[code]
-            info.update(success=False, success_5m=False, end_reason=self._ended,
-                        landing_point=np.array([nxt[0], nxt[2]]), touchdown_velocity=nxt[3:6].copy())
+            info.update(self._episode_outcome(False, False, code))
+            self._ended = info["end_reason"]
         return obs, sum(values), code != compiled.FLYING, False, info
 
     def _task_step(self, a: np.ndarray):
@@ -208,7 +207,8 @@ class RocketLandingEnv(gym.Env):
         info["reward_terms"] = {k: float(v[0]) for k, v in terms.items()}
         info["propellant_used_step"] = float(mass_before - nxt[0, 13])
         if terminated[0]:
-            info.update(self._episode_outcome(outcome))
+            info.update(self._episode_outcome(outcome["success"][0], outcome["success_5m"][0],
+                                              outcome["end_reason"][0]))
             self._ended = info["end_reason"]
         return obs, float(reward[0]), bool(terminated[0]), False, info
 
@@ -244,12 +244,13 @@ class RocketLandingEnv(gym.Env):
         info["mass"] = float(info["mass"])
         return info
 
-    def _episode_outcome(self, outcome) -> dict:
+    def _episode_outcome(self, success, success_5m, end_code) -> dict:
+        """What ``info`` adds on the step that ends an episode (the state is the last one)."""
         st = self._state[0]
         return {
-            "success": bool(outcome["success"][0]),
-            "success_5m": bool(outcome["success_5m"][0]),
-            "end_reason": END_REASONS[int(outcome["end_reason"][0])],
+            "success": bool(success),
+            "success_5m": bool(success_5m),
+            "end_reason": END_REASONS[int(end_code)],
             "landing_point": np.array([st[0], st[2]]),
             "touchdown_velocity": st[3:6].copy(),
         }

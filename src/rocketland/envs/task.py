@@ -21,8 +21,8 @@ from rocketland.envs.config import (
 )
 from rocketland.envs.reward import unit_rows, velocity_target_cosine
 from rocketland.physics import initial_state
-from rocketland.physics.dynamics import STATE_DIM
-from rocketland.physics.frames import euler_to_quat, quat_to_euler, quat_to_matrix
+from rocketland.physics.dynamics import pack_state
+from rocketland.physics.frames import quat_to_euler, quat_to_matrix
 
 ACTION_DIM = 3
 EXTENDED_OBS_DIM = 24
@@ -104,12 +104,9 @@ class LandingTask:
             y = rng.uniform(*init.low_start_altitude)
             x, z = x * y / init.altitude, z * y / init.altitude
             vy = -rng.uniform(*init.low_start_speed_factor) * np.sqrt(2.0 * LOW_START_DECELERATION * y)
-        # initial_state's arithmetic without its checks (the box and the config are checked)
-        state = np.empty(STATE_DIM)
-        state[0:6] = x, y, z, vx, vy, vz
-        state[6:10] = euler_to_quat(*np.radians(np.array([phi, psi, init.roll_deg])))
-        state[10:13] = init.angular_velocity
-        state[13] = init.mass
+        # the box and the config are checked: initial_state's packing without its checks
+        state = pack_state((x, y, z), (vx, vy, vz), (phi, psi, init.roll_deg), init.angular_velocity,
+                           init.mass)
         return state, low
 
     def state_from_dict(self, spec: dict) -> np.ndarray:

@@ -78,11 +78,18 @@ def initial_state(position, velocity, euler_deg=(-90.0, 0.0, 0.0), angular_veloc
     mass = float(mass)
     if not np.isfinite(mass) or mass <= 0:
         raise ValueError(f"mass must be in (0, inf) kg, got {mass}")
+    return pack_state(arrays["position"], arrays["velocity"], arrays["euler_deg"],
+                      arrays["angular_velocity"], mass)
+
+
+def pack_state(position, velocity, euler_deg, angular_velocity, mass: float) -> np.ndarray:
+    """:func:`initial_state` without its checks, for values already known to be valid (the
+    env's start draws, a hot path: the checks are most of a call)."""
     x = np.empty(STATE_DIM)
-    x[0:3] = arrays["position"]
-    x[3:6] = arrays["velocity"]
-    x[6:10] = euler_to_quat(*np.radians(arrays["euler_deg"]))
-    x[10:13] = arrays["angular_velocity"]
+    x[0:3] = position
+    x[3:6] = velocity
+    x[6:10] = euler_to_quat(*np.radians(np.asarray(euler_deg, dtype=float)))
+    x[10:13] = angular_velocity
     x[13] = mass
     return x
 
